@@ -194,7 +194,7 @@ def report_from_diagnosis(d: LoopDiagnosis) -> dict:
         "yamashita": {"rho1": json_safe(_g(yam, "rho1")), "rho3": json_safe(_g(yam, "rho3")),
                       "pair": _g(yam, "pair", "op-mv" if loop.mv is not None else "op-pv")},
         "quantification": {"S_ellipse": json_safe(_g(q, "S_ellipse")), "S_cluster": json_safe(_g(q, "S_cluster")),
-                           "S": json_safe(S), "J": json_safe(d.J)},
+                           "S": json_safe(S), "J": json_safe(d.J), "S_source": d.S_source or None},
         "compensation": {
             "backlash_inverse": {"d_plus": json_safe(_g(bl, "d_plus", half)),
                                  "d_minus": json_safe(_g(bl, "d_minus", -half if half is not None else None))},

@@ -260,7 +260,7 @@ def run_suite(name: str) -> list[tuple[str, str]]:
             rows.append((label, d.verdict))
             continue  # sweeps: only the misses are listed
         print(f"{mark}{cname:28s} label={label:12s} verdict={d.verdict:12s} cause={d.cause:20s} "
-              f"score={d.score:+5.1f} S={d.S:7.3f} J={d.J:6.2f} n={loop.n:6d} {dt * 1000:7.1f} ms | "
+              f"score={d.score:+5.1f} S={d.S:7.3f} ({d.S_source or '-'}) J={d.J:6.2f} n={loop.n:6d} {dt * 1000:7.1f} ms | "
               + " ".join(f"{e.test}={e.says}" for e in d.evidence if e.says != "n/a"))
         if label != "unknown":
             rows.append((label, d.verdict))

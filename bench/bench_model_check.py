@@ -7,7 +7,8 @@ whole report has 0.25 s per such loop; the model check aims at <= 0.08 s);
 then the slip jump J identified on engine.simulate loops (issue 4: within 40 %
 of the truth for J >= 1).
 
-Run: ``.venv/bin/python bench/bench_model_check.py``; with ``--j-sweep`` (add
+Run: ``.venv/bin/python bench/bench_model_check.py``; ``--s-sweep`` for the
+reported S against the ellipse/cluster S (:func:`s_sweep`); with ``--j-sweep`` (add
 ``--no-check`` to skip the model check) only the blind J set of constant-setpoint,
 limit-cycle-only loops (:func:`j_sweep`, 160 cases).
 """
@@ -212,8 +213,55 @@ def j_sweep(n: int = 5000, with_check: bool = True) -> None:
     print(f"  identify cpu median {1000 * statistics.median(t_id):.0f} ms per {n}-sample loop")
 
 
+def s_sweep(n: int = 4000) -> None:
+    """The reported S against the ellipse/cluster S (issue 4: identification refines S).
+
+    Thesis Tables 4.5/4.6 loops (2500 samples, no MV) and 60 slow loops: two
+    FOPDTs and a second-order process, Choudhury and Kano valves, five (S, J),
+    noise var 1e-3 and 0.01, no MV. Prints per loop the ellipse/cluster S
+    (thesis 4.5), the reported S and its source, and the error summaries.
+    """
+    from engine.diagnose import DiagnoseConfig, diagnose
+    from engine.simulate import PI, DiscreteProcess, fopdt, simulate_loop, thesis_process
+    from engine.valves import Choudhury, Kano
+
+    fast = DiagnoseConfig(model_check=False, compensation=False)
+    cases = [(f"thesis S{S}J{J}", thesis_process(), PI(0.15, 1.0, 1.0), Choudhury(S, J), 0.0, S, 2500)
+             for S, J in ((10.0, 5.0), (10.0, 8.0), (12.0, 4.0), (1.0, 1.0), (8.0, 8.0))]
+    cases += [(f"thesis S6J4 var{v}", thesis_process(), PI(0.15, 1.0, 1.0), Kano(6.0, 4.0), v, 6.0, 2500)
+              for v in (0.05, 0.1, 0.2, 0.4, 0.5)]
+    procs = [("fopdt K1 tau10 th2", fopdt(1.0, 10.0, 2.0), PI(0.5, 10.0, 1.0)),
+             ("fopdt K1.5 tau20 th4", fopdt(1.5, 20.0, 4.0), PI(0.3, 20.0, 1.0)),
+             ("2nd order 0.8^2 d2", DiscreteProcess((0.02, 0.018), (1.0, -1.6, 0.64), 2, 1.0),
+              PI(0.4, 10.0, 1.0))]
+    for pname, proc, pi in procs:
+        for V in (Choudhury, Kano):
+            for S, J in ((4.0, 2.0), (6.0, 4.0), (8.0, 8.0), (10.0, 5.0), (5.0, 3.0)):
+                for v in (1e-3, 0.01):
+                    cases.append((f"{pname} {V.__name__} S{S:g}J{J:g} var{v:g}", proc, pi, V(S, J), v, S, n))
+    print("\nS: ellipse/cluster (thesis 4.5) against the reported S (refined by identification)")
+    groups: dict[str, list[tuple[float, float]]] = {"thesis": [], "slow": []}
+    for name, proc, pi, valve, v, S, m in cases:
+        sim = simulate_loop(proc, pi, valve, m + 200, noise_var=v, rng=3)
+        loop = Loop(pv=sim.pv[200:], op=sim.op[200:], sp=sim.sp[200:], ts=1.0, name=name)
+        d = diagnose(loop, fast)
+        q = float(getattr(d.quantification, "S", np.nan))
+        e_q, e_r = 100 * (q - S) / S, 100 * (d.S - S) / S
+        groups["thesis" if name.startswith("thesis") else "slow"].append((abs(e_q), abs(e_r)))
+        print(f"  {name:40s} {d.verdict:12s} ellipse/cluster {q:6.2f} ({e_q:+5.1f} %)  reported {d.S:6.2f} "
+              f"({e_r:+5.1f} %) from {d.S_source or '-'}  J {d.J:5.2f}")
+    for key, rows in groups.items():
+        eq = [a for a, _ in rows]
+        er = [b for _, b in rows]
+        print(f"  {key}: {len(rows)} loops; median |err| ellipse/cluster {statistics.median(eq):.1f} % -> reported "
+              f"{statistics.median(er):.1f} %; within 10 %: {sum(x <= 10 for x in eq)} -> {sum(x <= 10 for x in er)}; "
+              f"within 20 %: {sum(x <= 20 for x in eq)} -> {sum(x <= 20 for x in er)}")
+
+
 if __name__ == "__main__":
-    if "--j-sweep" in sys.argv:
+    if "--s-sweep" in sys.argv:
+        s_sweep()
+    elif "--j-sweep" in sys.argv:
         j_sweep(with_check="--no-check" not in sys.argv)
     else:
         isdb()

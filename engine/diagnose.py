@@ -93,6 +93,17 @@ class DiagnoseConfig:
         An episode whose stuck phase lasts at least ``ramp_samples`` with OP
         travelling at least ``ramp_travel`` % is a direct reading of stiction
         (an ISA ramp test in the record) and counts as a direct test.
+    refine_min_j_ratio : float
+        The Hammerstein identification replaces the ellipse/cluster S of a
+        sticky loop only where it also finds the slip, J >= this share of its
+        S: a fit that settles on J ~ 0 has fallen into the dead-band-like
+        local minimum (a wrong, near-pure-delay process), where neither its S
+        nor its J is credible; records with gaps keep the ellipse S (see
+        :func:`diagnose`). Measured on 60 simulated slow FOPDT and
+        second-order loops: median |S error| 24 % (ellipse/cluster) -> 14 %,
+        within 20 % on 39 instead of 5; on the 10 thesis Table 4.5/4.6 cases
+        median 4 % -> 0.2 %, but the two noise-free limit cycles S1J1 and S8J8
+        read +22 % (their cost surface is a needle the grid misses).
     model_check : bool
         Run the model check (Hammerstein fit, J, causes of misfit).
     compensation : bool
@@ -113,6 +124,7 @@ class DiagnoseConfig:
     horch_even_weight: float = 1.0
     ramp_samples: int = 60
     ramp_travel: float = 0.5
+    refine_min_j_ratio: float = 0.2
     model_check: bool = True
     compensation: bool = True
 
@@ -174,6 +186,10 @@ class LoopDiagnosis:
     model_check, compensation : object or None
     S, J : float
         Stiction size (% of span) and slip jump (NaN where unknown).
+    S_source : str
+        Where S comes from: "identification" (the Hammerstein fit refined the
+        ellipse/cluster estimate), "ellipse_cluster" (thesis 4.5), "stickslip_mv",
+        "stickslip" (episodes' OP travel), "model_check", or "" (no S).
     failures : dict
         ``{part: reason}`` for every part that could not run.
     warnings : tuple of str
@@ -198,6 +214,7 @@ class LoopDiagnosis:
     compensation: Any = None
     S: float = float("nan")
     J: float = float("nan")
+    S_source: str = ""
     failures: dict = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
 
@@ -621,12 +638,13 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None) -> LoopDiagnosis:
 
     # ------------------------------------------------------------------ size and model check
     S = _f(getattr(quant, "S", np.nan)) if quant is not None else float("nan")
+    S_source = "ellipse_cluster" if np.isfinite(S) else ""
     if not np.isfinite(S) and ss_mv is not None and ss_mv.count:
-        S = ss_mv.S
+        S, S_source = ss_mv.S, "stickslip_mv"
     ss_counts = any(x.test in ("stickslip", "stickslip_ramp") and x.says == "stiction" for x in ev)
     if not np.isfinite(S) and ss is not None and ss.count and ss_counts:
         # Episodes judged chance holds (coverage gates above) measure no stick band.
-        S = ss.S
+        S, S_source = ss.S, "stickslip"
     J = float("nan")
     mc = None
     maybe_sticky = oscillating or (ss is not None and ss.count > 0) or (ss_mv is not None and ss_mv.count > 0)
@@ -637,7 +655,7 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None) -> LoopDiagnosis:
             J = _f(getattr(mc, "J", np.nan))
             S_fit = _f(getattr(mc, "S", np.nan))
             if not np.isfinite(S) and np.isfinite(S_fit):
-                S = S_fit
+                S, S_source = S_fit, "model_check"
             slip = [f for f in (getattr(mc, "findings", None) or ()) if getattr(f, "cause", "") == "slip_jump"]
             fast_cycle = np.isfinite(ctrl_phase) and abs(ctrl_phase) < 45.0
             if slip and cfg.model_slip_vote == "gated" and fast_cycle:
@@ -673,7 +691,7 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None) -> LoopDiagnosis:
             ev.append(_vote("valve_stuck", "stiction", ss_mv.op_travel_total, 0.0, 2.0, reason))
             score += 2.0
 
-    # ------------------------------------------------------------------ J and advice
+    # ------------------------------------------------------------------ J, S and advice
     # A sticky valve's slip jump J: the Hammerstein identification searches S and J
     # jointly (Jelali 2008) and finds J where the ellipse cannot (thesis 4.5.2); its
     # process model is also the one the compensation advice simulates.
@@ -683,6 +701,17 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None) -> LoopDiagnosis:
         if hf is not None and np.isfinite(_f(getattr(hf, "J", np.nan))):
             J = _f(hf.J)
             fit = hf
+            S_id = _f(hf.S)
+            # The fit replays OP through the valve sample by sample: a gap (filled by
+            # interpolation) shifts every later stick and slip, so S is refined on
+            # gap-free records only (measured: 5 % of OP missing moved the fitted S
+            # by up to 30 %, the ellipse's by under 10 %).
+            gap_free = bool(np.isfinite(loop.op).all() and np.isfinite(loop.pv).all())
+            if gap_free and np.isfinite(S_id) and S_id > 0 and J >= cfg.refine_min_j_ratio * S_id:
+                # The fundamental-only ellipse reads a sharp PV-OP parallelogram
+                # narrow (20-35 % short on slow self-regulating loops); the valve
+                # model fitted to the whole record measures the band itself.
+                S, S_source = S_id, "identification"
     comp = None
     if cfg.compensation and verdict == "stiction" and np.isfinite(S) and S > 0:
         comp = _run(failures, "compensation", advise, loop,
@@ -702,4 +731,5 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None) -> LoopDiagnosis:
                          evidence=evidence, quality=quality, oscillation=osc, bicoherence=bic,
                          yamashita=yam, quantification=quant, discriminators=dres, stickslip=ss,
                          stickslip_mv=ss_mv, model_check=mc, compensation=comp, S=S, J=J,
+                         S_source=S_source,
                          failures=failures, warnings=tuple(dict.fromkeys(warnings)))

@@ -62,6 +62,15 @@ function renderSummary(r) {
   document.getElementById("warnings").replaceChildren(...w.map((x) => el("li", {}, x)));
 }
 
+// Where the reported S comes from (report key quantification.S_source).
+const S_FROM = {
+  identification: "(Hammerstein fit)",
+  ellipse_cluster: "(ellipse + cluster)",
+  stickslip_mv: "(valve position episodes)",
+  stickslip: "(stuck-then-slip episodes)",
+  model_check: "(model check)",
+};
+
 function renderPhase(r) {
   const q = r.quantification || {};
   const ph = get(r, "plots.phase");
@@ -69,7 +78,7 @@ function renderPhase(r) {
   document.getElementById("phase-figs").replaceChildren(
     figBox("S ellipse", fmt(q.S_ellipse, 2)),
     figBox("S cluster", fmt(q.S_cluster, 2)),
-    figBox("S", fmt(q.S, 2)),
+    figBox("S", fmt(q.S, 2), S_FROM[q.S_source]),
     ...(e ? [figBox("ellipse a, b", `${fmt(e.a, 2)}, ${fmt(e.b, 2)}`), figBox("angle α (°)", fmt(((e.alpha || 0) * 180) / Math.PI, 1))] : []),
   );
   return plot("phase-plot", P.phaseFigure(ph), "phase plot not available (no regular oscillation segment)");

@@ -234,3 +234,22 @@ def test_slip_jump_J_is_identified_without_mv(valve, S, J, seed):
                           with_mv=False))
     assert d.verdict == "stiction"
     assert d.J == pytest.approx(J, rel=0.4)
+
+
+@pytest.mark.parametrize("valve", ["choudhury", "kano"])
+def test_identification_refines_the_ellipse_S_on_slow_loops(valve):
+    # A slow FOPDT loop limit-cycles in a sharp PV-OP parallelogram that the
+    # fundamental-only ellipse (thesis 4.5) reads narrow; the Hammerstein fit of
+    # the valve (Jelali 2008) must bring the reported S back towards the truth.
+    V = Choudhury if valve == "choudhury" else Kano
+    errs, ellipse_errs = [], []
+    for S, J in ((4.0, 2.0), (6.0, 4.0), (10.0, 5.0), (5.0, 3.0)):
+        d = diagnose(sim_loop(fopdt(1.5, 20.0, 4.0), PI(0.3, 20.0), V(S, J), 4000, noise_var=1e-3, seed=3,
+                              with_mv=False), FAST)
+        assert d.verdict == "stiction", d.reason
+        errs.append(abs(d.S - S) / S)
+        ellipse_errs.append(abs(d.quantification.S - S) / S)
+    assert min(ellipse_errs) > 0.15, ellipse_errs  # the bias the refinement must remove is there
+    assert sum(e <= 0.2 for e in errs) >= 3, errs
+    assert np.median(errs) <= 0.15, errs
+    assert np.median(errs) < 0.6 * np.median(ellipse_errs), (errs, ellipse_errs)
