@@ -40,6 +40,13 @@ CAUSES = ("stiction", "external_disturbance", "tuning", "none", "unknown")
 #: Tests that read stiction off the cycle's shape (nonlinearity, asymmetry,
 #: triangle/relay fits, the OP-PV phase): any other relay in the loop, such as
 #: OP clipped at its limits, makes the same shape.
+#: Samples over which dPV/dt of a level loop is averaged when no regular
+#: oscillation gives a period: the valve's held flow shows as a held slope
+#: only once the slope's noise (sqrt(2) sigma_pv / w) is well below the steps a
+#: slip makes (measured on the level sweep, bench_isdb --suite sweep_level:
+#: sticky loops found 37 at 5 samples, 45 at 15, 49 at 20, 52 at 30 -- where
+#: a sinusoidal load's crest first passes for a held slope: 1 false alarm).
+NO_PERIOD_SLOPE_WINDOW = 20
 SHAPE_TESTS = ("bicoherence", "area_ratio", "curve_fit_index", "op_curve_fit", "horch_xcorr",
                "level_curve_fit")
 
@@ -532,7 +539,7 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None) -> LoopDiagnosis:
     if integrating:
         # An integrating process: the valve sets PV's rate of change, so the
         # stuck-then-slip pattern shows in dPV/dt (held while OP ramps, then a jump).
-        w = int(max(3, round(period / 10.0))) if np.isfinite(period) else 5
+        w = int(max(3, round(period / 10.0))) if np.isfinite(period) else NO_PERIOD_SLOPE_WINDOW
         dpv = np.convolve(np.diff(pv), np.ones(w) / w, mode="same")
         ss = _run(failures, "stickslip", find_stickslip, op[1:], dpv)
     else:

@@ -193,9 +193,9 @@ def test_unstable_loop_clipped_at_op_limits_is_no_false_alarm(seed):
     assert any("limit" in w for w in d.warnings)
 
 
-def _level_loop(valve, *, dist=(), noise_var=0.01, seed=0, n=2000):
+def _level_loop(valve, *, dist=(), noise_var=0.01, seed=0, n=2000, ctrl=None):
     """A level loop: integrating process (0.02 %/s per % of valve, 3 s dead time) under PI, no MV."""
-    loop = sim_loop(integrating(0.02, 3.0, 1.0), PI(1.0, 50.0), valve, n, noise_var=noise_var, dist=dist,
+    loop = sim_loop(integrating(0.02, 3.0, 1.0), ctrl or PI(1.0, 50.0), valve, n, noise_var=noise_var, dist=dist,
                     seed=seed, skip=300, with_mv=False)
     return dataclasses.replace(loop, loop_type="level")
 
@@ -253,3 +253,13 @@ def test_identification_refines_the_ellipse_S_on_slow_loops(valve):
     assert sum(e <= 0.2 for e in errs) >= 3, errs
     assert np.median(errs) <= 0.15, errs
     assert np.median(errs) < 0.6 * np.median(ellipse_errs), (errs, ellipse_errs)
+
+
+@pytest.mark.parametrize("S,J", [(4.0, 2.0), (6.0, 2.0), (8.0, 4.0)])
+@pytest.mark.parametrize("seed", [2, 3])
+def test_slow_sticky_level_loop_without_a_regular_cycle_is_found(S, J, seed):
+    # A loosely tuned level loop (Kc 0.5, Ti 100 s) cycles too slowly for 1000
+    # samples to show a regular oscillation; the valve's held flow is a held
+    # slope of PV while OP winds up, then a jump of the slope.
+    d = diagnose(_level_loop(Kano(S, J), seed=seed, n=1000, ctrl=PI(0.5, 100.0)), FAST)
+    assert d.verdict == "stiction", (d.reason, [(e.test, e.says) for e in d.evidence])
