@@ -666,7 +666,7 @@ def level_curve_fit_index(
     pv: np.ndarray,
     *,
     period_samples: float,
-    threshold: tuple[float, float] = (-0.21, 0.21),
+    threshold: tuple[float, float] = (-0.05, 0.21),
     min_half_cycles: int = 2,
 ) -> Discrimination:
     """Piecewise-linear (trapezoid) against sine fit of PV's half cycles of an integrating loop.
@@ -678,7 +678,11 @@ def level_curve_fit_index(
     period_samples : float
         Oscillation period in samples.
     threshold : (float, float)
-        SI <= the first says no stiction, >= the second stiction.
+        SI <= the first says no stiction, >= the second stiction. Asymmetric
+        because the trapezoid family holds near-sinusoidal shapes: a sine beats
+        the best trapezoid only narrowly (measured on the level sweep's
+        oscillating loops: linear loops under sinusoidal loads median SI -0.13,
+        72 of 117 at <= -0.05; sticky loops never below +0.088).
     min_half_cycles : int
         Fewer complete half cycles give "n/a".
 

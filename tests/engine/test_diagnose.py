@@ -263,3 +263,12 @@ def test_slow_sticky_level_loop_without_a_regular_cycle_is_found(S, J, seed):
     # slope of PV while OP winds up, then a jump of the slope.
     d = diagnose(_level_loop(Kano(S, J), seed=seed, n=1000, ctrl=PI(0.5, 100.0)), FAST)
     assert d.verdict == "stiction", (d.reason, [(e.test, e.says) for e in d.evidence])
+
+
+@pytest.mark.parametrize("period", [150.0, 300.0])
+@pytest.mark.parametrize("seed", [5, 6])
+def test_linear_level_loop_under_a_sinusoidal_load_is_cleared(period, seed):
+    # PV's half cycles are sinusoidal (a linear valve passes the load's shape),
+    # not the ramps a held valve makes: the loop is cleared, not left undecided.
+    d = diagnose(_level_loop(Linear(), dist=(Sinusoid(1.5, period),), noise_var=0.05, seed=seed), FAST)
+    assert d.verdict == "no_stiction", (d.reason, [(e.test, e.says, e.value) for e in d.evidence])
