@@ -54,6 +54,13 @@ class StickSlipConfig:
     flat_abs : float
         A signal whose range is below this (absolute) is constant: values of
         absurd scale (1e-60) come from broken scaling, not from a process.
+    crest_sigmas : float
+        A hold whose PV rises and falls inside the band -- a parabola with
+        its vertex in the middle 60 % of the hold and a sagitta of at least
+        this many noise deviations (four standard errors, half the band) -- is the
+        flat crest of a smooth swing, not a frozen PV: a stuck valve leaves
+        PV settling monotonically towards its rest (first-order or
+        overdamped process). 0 switches the check off.
     """
 
     hold_sigmas: float = 3.0
@@ -65,6 +72,7 @@ class StickSlipConfig:
     flat_abs: float = 1e-9
     range_fraction: float = 0.02
     ramp_resid: float = 10.0
+    crest_sigmas: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -189,6 +197,34 @@ def _excursions(ys, ends, spans, lvl0):  # pragma: no cover - compiled
                 break
         reach[i] = r
     return jump, reach
+
+
+def _crests(ys: np.ndarray, s0: np.ndarray, e0: np.ndarray, cand: np.ndarray, sigma: float,
+            band: float, sigmas: float) -> np.ndarray:
+    """Which candidate holds are crests of a smooth swing (see ``StickSlipConfig.crest_sigmas``).
+
+    A least-squares parabola ``c0 + c1 x + c2 x^2`` on the hold mapped to
+    x in [-1, 1] (one small fit per candidate hold, not per sample); its
+    vertex -c1 / (2 c2) and sagitta |c2| decide. The standard error of c2 for
+    L samples of white noise is ~3.35 sigma / sqrt(L), times sqrt(3) for the
+    3-sample mean that smooths ys. The sagitta must also reach half the hold
+    band: where the band is set by resolution or the record's range rather
+    than by noise (noise-free, quantised), a curvature far inside it is no swing.
+    """
+    out = np.zeros(s0.size, dtype=bool)
+    for i in np.nonzero(cand)[0]:
+        seg = ys[s0[i]:e0[i] + 1]
+        L = seg.size
+        if L < 7:
+            continue
+        x = np.linspace(-1.0, 1.0, L)
+        c2, c1, _ = np.polyfit(x, seg, 2)
+        if c2 == 0.0:
+            continue
+        vertex = -c1 / (2.0 * c2)
+        se = 3.35 * np.sqrt(3.0) * sigma / np.sqrt(L)
+        out[i] = abs(vertex) <= 0.6 and abs(c2) >= max(sigmas * sigma, 4.0 * se, 0.5 * band)
+    return out
 
 
 def _finite(name: str, x: object) -> np.ndarray:
@@ -367,6 +403,8 @@ def find_stickslip(op: np.ndarray, pv: np.ndarray, config: StickSlipConfig | Non
         jump[idx], _ = _excursions(ys, e0[idx].astype(np.int64), spans[idx], lvl0[idx])
     jumps = np.abs(jump) >= cfg.jump_bands * 2.0 * band
     cand = steady & jumps
+    if cfg.crest_sigmas > 0:
+        cand &= ~_crests(ys, s0, e0, cand, sigma, band, cfg.crest_sigmas)
     if not cand.any():
         return StickSlipResult((), 0, float("nan"), 0, False, op_range, sigma,
                                "no stuck-then-slip episode: PV never holds while OP ramps, then jumps")

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from engine.errors import InputError
-from engine.simulate import PI, fopdt, simulate_loop
+from engine.simulate import PI, Sinusoid, fopdt, simulate_loop
 from engine.stickslip import find_stickslip
 from engine.valves import Kano, Linear
 
@@ -64,3 +64,34 @@ def test_both_constant_not_frozen():
 def test_invalid_input():
     with pytest.raises(InputError, match="same length"):
         find_stickslip(np.arange(100.0), np.arange(90.0))
+
+
+def test_crests_of_an_external_sinusoid_are_no_stuck_phases():
+    # A slow sinusoidal load makes PV linger at its crests within the noise band
+    # while OP ramps (integral action on a near-constant error), then leave them
+    # the way OP pushed: hold, ramp and move, as a stuck valve. But PV rises and
+    # falls inside such a hold; a frozen PV does not. 48 healthy FOPDT loops:
+    # without the crest check 20 chance episodes in 15 loops (measured).
+    proc = fopdt(1.0, 20.0, 5.0, 1.0)
+    total, loops = 0, 0
+    for period in (250.0, 300.0, 350.0, 400.0):
+        for seed in range(12):
+            sim = simulate_loop(proc, PI(1.0, 20.0), Linear(), 1300, noise_var=0.01,
+                                disturbances=(Sinusoid(2.5, period),), rng=seed)
+            r = find_stickslip(sim.op[300:], sim.pv[300:])
+            total += r.count
+            loops += r.count > 0
+    assert total <= 8 and loops <= 6, (total, loops)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_stuck_phase_after_monotone_settling_is_kept(seed):
+    # PV settles (first order) after the last move, then holds while OP ramps,
+    # then jumps: the settling tail is monotone, not a crest.
+    rng = np.random.default_rng(seed)
+    t = np.arange(600, dtype=float)
+    pv = np.where(t < 300, 2.0 * (1 - np.exp(-t / 15.0)), 2.0 + 3.0 * (1 - np.exp(-(t - 300) / 10.0)))
+    pv = pv + 0.03 * rng.standard_normal(t.size)
+    op = np.where(t < 300, 50.0 + 0.01 * t, 53.0 + 0.002 * (t - 300)) + 0.01 * rng.standard_normal(t.size)
+    r = find_stickslip(op, pv)
+    assert r.count >= 1, r.reason
