@@ -203,8 +203,9 @@ def _crests(ys: np.ndarray, s0: np.ndarray, e0: np.ndarray, cand: np.ndarray, si
             band: float, sigmas: float) -> np.ndarray:
     """Which candidate holds are crests of a smooth swing (see ``StickSlipConfig.crest_sigmas``).
 
-    A least-squares parabola ``c0 + c1 x + c2 x^2`` on the hold mapped to
-    x in [-1, 1] (one small fit per candidate hold, not per sample); its
+    A least-squares parabola ``c0 + c1 x + c2 x^2`` on each hold mapped to
+    x in [-1, 1], all holds at once from cumulative sums (the grid is
+    symmetric, so the odd moments vanish and c1, c2 have closed forms); its
     vertex -c1 / (2 c2) and sagitta |c2| decide. The standard error of c2 for
     L samples of white noise is ~3.35 sigma / sqrt(L), times sqrt(3) for the
     3-sample mean that smooths ys. The sagitta must also reach half the hold
@@ -212,18 +213,29 @@ def _crests(ys: np.ndarray, s0: np.ndarray, e0: np.ndarray, cand: np.ndarray, si
     than by noise (noise-free, quantised), a curvature far inside it is no swing.
     """
     out = np.zeros(s0.size, dtype=bool)
-    for i in np.nonzero(cand)[0]:
-        seg = ys[s0[i]:e0[i] + 1]
-        L = seg.size
-        if L < 7:
-            continue
-        x = np.linspace(-1.0, 1.0, L)
-        c2, c1, _ = np.polyfit(x, seg, 2)
-        if c2 == 0.0:
-            continue
-        vertex = -c1 / (2.0 * c2)
-        se = 3.35 * np.sqrt(3.0) * sigma / np.sqrt(L)
-        out[i] = abs(vertex) <= 0.6 and abs(c2) >= max(sigmas * sigma, 4.0 * se, 0.5 * band)
+    idx = np.nonzero(cand & (e0 - s0 + 1 >= 7))[0]
+    if idx.size == 0:
+        return out
+    a, b = s0[idx], e0[idx] + 1
+    L = (b - a).astype(float)
+    t = np.arange(ys.size, dtype=float)
+    c_y = np.concatenate(([0.0], np.cumsum(ys)))
+    c_ty = np.concatenate(([0.0], np.cumsum(t * ys)))
+    c_tty = np.concatenate(([0.0], np.cumsum(t * t * ys)))
+    sy, sty, stty = c_y[b] - c_y[a], c_ty[b] - c_ty[a], c_tty[b] - c_tty[a]
+    h = (L - 1.0) / 2.0
+    m = a + h
+    sxy = (sty - m * sy) / h
+    sxxy = (stty - 2.0 * m * sty + m * m * sy) / (h * h)
+    s2 = L * (L * L - 1.0) / 12.0 / (h * h)  # sum of x^2 over the grid
+    s4 = L * (L * L - 1.0) * (3.0 * L * L - 7.0) / 240.0 / h ** 4  # sum of x^4
+    c2 = (L * sxxy - s2 * sy) / (L * s4 - s2 * s2)
+    c1 = sxy / s2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        vertex = np.where(c2 != 0.0, -c1 / (2.0 * c2), np.inf)
+    se = 3.35 * np.sqrt(3.0) * sigma / np.sqrt(L)
+    out[idx] = (np.abs(vertex) <= 0.6) & (np.abs(c2) >= np.maximum(np.maximum(sigmas * sigma, 4.0 * se),
+                                                                  0.5 * band))
     return out
 
 
