@@ -48,6 +48,7 @@ __all__ = [
     "read_pi_webapi",
     "append_rows",
     "loop_from_series",
+    "loop_type_from_tag",
     "parse_mapping",
 ]
 
@@ -480,7 +481,7 @@ def loop_from_series(
     *,
     name: str,
     ts: float | None = None,
-    loop_type: str = "other",
+    loop_type: str | None = "other",
     notes: Iterable[str] = (),
     max_gap: float | None = None,
 ) -> Loop:
@@ -496,8 +497,9 @@ def loop_from_series(
     ts : float, optional
         Sampling time of the grid. Default: the median spacing of all time
         stamps (union over roles).
-    loop_type : str
-        One of :data:`engine.types.LOOP_TYPES`.
+    loop_type : str or None
+        One of :data:`engine.types.LOOP_TYPES`; None reads it from an ISA-5.1
+        tag (:func:`loop_type_from_tag`), else 'other'.
     notes : iterable of str
         Remarks carried into ``Loop.notes``.
     max_gap : float, optional
@@ -515,6 +517,10 @@ def loop_from_series(
         No PV or OP, or too few samples.
     """
     out_notes = list(notes)
+    if loop_type is None:
+        loop_type, tag_note = loop_type_from_tag(name)
+        if tag_note:
+            out_notes.append(tag_note)
     merged: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     per_role: list[list[str]] = []
     for role, (t, v) in series.items():
@@ -666,13 +672,35 @@ def _cols(header: list[str]) -> str:
 # --------------------------------------------------------------------------- public readers
 
 
-def _validate_args(ts: float | None, loop_type: str | None) -> str:
+def _validate_args(ts: float | None, loop_type: str | None) -> str | None:
+    """Check the caller's ts and loop type; None (not given): each loop's type comes from its tag."""
     if ts is not None and not (np.isfinite(ts) and ts > 0):
         raise IngestError(f"ts must be a positive number of seconds, got {ts!r}")
-    lt = loop_type or "other"
-    if lt not in LOOP_TYPES:
+    if loop_type and loop_type not in LOOP_TYPES:
         raise IngestError(f"loop_type must be one of {', '.join(LOOP_TYPES)}, got {loop_type!r}")
-    return lt
+    return loop_type or None
+
+
+#: ISA-5.1 controller tags: an optional area prefix, the measured variable's
+#: letter, up to two modifiers (indicating, recording, differential, ...), the
+#: controller letter C, then the loop number (LIC101, 10-FIC-2001, 5FC_TP_2004).
+_ISA_TAG = re.compile(r"^(?:[0-9]+[-_ ]?|[A-Z]{1,3}[0-9]+[-_ ])?([FLPT])[IRDQ]{0,2}C(?=[-_ .0-9])", re.I)
+_ISA_TYPES = {"F": "flow", "L": "level", "P": "pressure", "T": "temperature"}
+
+
+def loop_type_from_tag(name: str) -> tuple[str, str | None]:
+    """The loop type an ISA-5.1 controller tag names, and the note saying so.
+
+    ``("level", "loop type 'level' read from the tag LIC101 ...")`` for an LIC
+    tag; ``("other", None)`` for a tag that is no ISA controller tag (then
+    nothing is assumed).
+    """
+    m = _ISA_TAG.match(name.strip())
+    if not m:
+        return "other", None
+    lt = _ISA_TYPES[m.group(1).upper()]
+    return lt, (f"loop type '{lt}' read from the tag {name} (ISA-5.1 first letter {m.group(1).upper()}); "
+                "give --loop-type (or the loop_type field) to override")
 
 
 def _reader(src: Any, d: _Dialect, usecols: list[int], str_cols: Iterable[int] = ()) -> Iterable[pd.DataFrame]:
@@ -713,7 +741,8 @@ def read_loops(
         Sampling time in seconds. In a wide file it replaces the time column
         (rows are taken in file order); in a long file it sets the grid.
     loop_type : str, optional
-        One of :data:`engine.types.LOOP_TYPES` (default ``'other'``).
+        One of :data:`engine.types.LOOP_TYPES`. Default: read from each loop's
+        ISA-5.1 tag (LIC101 is a level loop, with a note saying so), else ``'other'``.
 
     Returns
     -------

@@ -113,6 +113,29 @@ def test_loop_type_and_name(tmp_path):
         read_loops(f, ts=-1)
 
 
+@pytest.mark.parametrize("tag,expected", [("LIC101", "level"), ("10-LC-7", "level"), ("FIC_2001", "flow"),
+                                          ("5FC_TP_2004", "flow"), ("PDIC-3", "pressure"), ("TRC12", "temperature"),
+                                          ("QC100", "other"), ("CHEM11", "other"), ("FCV101", "other")])
+def test_loop_type_read_from_an_isa_tag(tmp_path, tag, expected):
+    sp, pv, op = _loop_signals()
+    f = _write(tmp_path / f"{tag}.csv", ["t", "pv", "op"], [np.arange(pv.size), pv, op])
+    lp = read_loops(f).loops[0]
+    assert lp.name == tag and lp.loop_type == expected
+    said = [n for n in lp.notes if "read from the tag" in n]
+    assert bool(said) == (expected != "other"), lp.notes
+    # what the caller says wins, without the note
+    lp = read_loops(f, loop_type="other").loops[0]
+    assert lp.loop_type == "other" and not any("read from the tag" in n for n in lp.notes)
+
+
+def test_loop_types_of_a_multi_loop_wide_file_come_from_their_tags(tmp_path):
+    sp, pv, op = _loop_signals()
+    _, pv2, op2 = _loop_signals(seed=1)
+    f = _write(tmp_path / "unit.csv", ["t", "LIC1.PV", "LIC1.OP", "TIC2.PV", "TIC2.OP"],
+               [np.arange(pv.size), pv, op, pv2, op2])
+    assert [(lp.name, lp.loop_type) for lp in read_loops(f).loops] == [("LIC1", "level"), ("TIC2", "temperature")]
+
+
 # ---------------------------------------------------------------------------- several loops, mapping
 
 
