@@ -1,7 +1,8 @@
 """The model check (and Hammerstein identification) on real ISDB loops, and its speed.
 
-Prints per ISDB loop: label, samples, S used, baseline NRMSE, findings (cause,
-gain), final NRMSE, identified J and the time taken; then the time of
+Prints per ISDB loop what the report carries (engine.diagnose): label, samples,
+S and where it comes from, baseline NRMSE, final NRMSE, J, the time of the whole
+report, and the findings (cause, gain, evidence, extension); then the time of
 identification + model check on 20,000-sample simulated loops (budget: the
 whole report has 0.25 s per such loop; the model check aims at <= 0.08 s);
 then the slip jump J identified on engine.simulate loops (issue 4: within 40 %
@@ -15,7 +16,6 @@ limit-cycle-only loops (:func:`j_sweep`, 160 cases).
 
 from __future__ import annotations
 
-import csv
 import pathlib
 import statistics
 import sys
@@ -25,44 +25,13 @@ import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
 
 from engine.identify import identify_hammerstein  # noqa: E402
 from engine.model_check import check_model  # noqa: E402
 from engine.types import Loop  # noqa: E402
 
 ISDB = (ROOT / ".." / "shared" / "realdata" / "isdb").resolve()
-
-
-def _read(path: pathlib.Path) -> dict[str, np.ndarray]:
-    with path.open() as fh:
-        rows = list(csv.DictReader(fh))
-
-    def col(k: str) -> np.ndarray:
-        return np.array([float(r[k]) if r.get(k) not in (None, "") else np.nan for r in rows])
-
-    return {k: col(k) for k in ("t", "pv", "op")}
-
-
-def _labels() -> dict[str, tuple[float, str]]:
-    out = {}
-    with (ISDB / "labels.csv").open() as fh:
-        for r in csv.DictReader(fh):
-            out[r["loop"]] = (float(r["ts"]) if r["ts"] else 1.0, r["label"])
-    return out
-
-
-def _band(op: np.ndarray, pv: np.ndarray, ts: float) -> tuple[float, str]:
-    """S from engine.quantify where it gives one, else half the robust OP range."""
-    try:
-        from engine.quantify import quantify
-
-        S = float(quantify(op, pv, ts).S)
-        if np.isfinite(S) and S > 0:
-            return S, "quantify"
-    except Exception:  # noqa: BLE001 - a rough fallback is the point here
-        pass
-    lo, hi = np.nanpercentile(op, [5, 95])
-    return float(0.5 * (hi - lo)), "op-range/2"
 
 
 def _timed(fn, *args, **kw):
@@ -72,28 +41,23 @@ def _timed(fn, *args, **kw):
 
 
 def isdb() -> None:
-    labels = _labels()
-    print(f"{'loop':8s} {'label':28s} {'n':>6s} {'S':>7s} {'base':>6s} {'final':>6s} {'J':>6s} "
+    """The model check as the report carries it (engine.diagnose) on the ISDB loops."""
+    from bench_isdb import isdb_loops
+
+    from engine.diagnose import diagnose
+
+    print(f"{'loop':8s} {'label':14s} {'n':>6s} {'S':>7s} {'from':16s} {'base':>6s} {'final':>6s} {'J':>6s} "
           f"{'ms':>6s}  findings (cause gain)")
-    for path in sorted(ISDB.glob("*.csv")):
-        if path.stem == "labels":
-            continue
-        d = _read(path)
-        ts, label = labels.get(path.stem, (1.0, "?"))
-        loop = Loop(pv=d["pv"], op=d["op"], ts=ts, name=path.stem)
-        S, how = _band(loop.op, loop.pv, ts)
-        try:
-            # warm-up: the first call of a kernel variant compiles or loads it
-            check_model(loop, S)
-            identify_hammerstein(loop.op, loop.pv, ts, S0=S)
-            mc, wall, _ = _timed(check_model, loop, S)
-            fit, wall2, _ = _timed(identify_hammerstein, loop.op, loop.pv, ts, S0=S)
-        except Exception as exc:  # noqa: BLE001
-            print(f"{path.stem:8s} {label:28s} {loop.n:6d} failed: {exc}")
+    for name, loop, label in isdb_loops():
+        diagnose(loop)  # warm-up: the first call of a kernel variant compiles or loads it
+        d, wall, _ = _timed(diagnose, loop)
+        mc = d.model_check
+        if mc is None:
+            print(f"{name:8s} {label[:14]:14s} {loop.n:6d} no model check ({d.reason})")
             continue
         finds = ", ".join(f"{f.cause} {f.gain:.2f}" for f in mc.findings) or "-"
-        print(f"{path.stem:8s} {label[:28]:28s} {loop.n:6d} {S:7.3g} {mc.baseline.nrmse:6.2f} "
-              f"{mc.final.nrmse:6.2f} {fit.J:6.3g} {1000 * (wall + wall2):6.0f}  {finds}")
+        print(f"{name:8s} {label[:14]:14s} {loop.n:6d} {d.S:7.3g} {d.S_source:16s} {mc.baseline.nrmse:6.2f} "
+              f"{mc.final.nrmse:6.2f} {d.J:6.3g} {1000 * wall:6.0f}  {finds}")
         for f in mc.findings:
             print(f"{'':10s}- {f.cause}: {f.evidence}; {f.extension}")
 

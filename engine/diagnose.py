@@ -655,6 +655,23 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None) -> LoopDiagnosis:
     J = float("nan")
     mc = None
     maybe_sticky = oscillating or (ss is not None and ss.count > 0) or (ss_mv is not None and ss_mv.count > 0)
+    # The Hammerstein identification searches S and J jointly (Jelali 2008) and
+    # finds J where the ellipse cannot (thesis 4.5.2). It runs before the model
+    # check so that the check's baseline starts from the band the fit measured.
+    hf = None
+    if maybe_sticky and np.isfinite(S) and S > 0 and not pv_frozen:
+        hf = _run(failures, "identification", identify_hammerstein, op, pv, loop.ts, S0=S)
+        S_id, J_id = (_f(hf.S), _f(hf.J)) if hf is not None else (float("nan"), float("nan"))
+        # The fit replays OP through the valve sample by sample: a gap (filled by
+        # interpolation) shifts every later stick and slip, so S is refined on
+        # gap-free records only (measured: 5 % of OP missing moved the fitted S
+        # by up to 30 %, the ellipse's by under 10 %).
+        gap_free = bool(np.isfinite(loop.op).all() and np.isfinite(loop.pv).all())
+        if gap_free and np.isfinite(S_id) and S_id > 0 and J_id >= cfg.refine_min_j_ratio * S_id:
+            # The fundamental-only ellipse reads a sharp PV-OP parallelogram
+            # narrow (20-35 % short on slow self-regulating loops); the valve
+            # model fitted to the whole record measures the band itself.
+            S, S_source = S_id, "identification"
     if cfg.model_check and maybe_sticky and not pv_frozen:
         S0 = S if np.isfinite(S) else 0.0
         mc = _run(failures, "model_check", check_model, loop, S0)
@@ -698,27 +715,16 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None) -> LoopDiagnosis:
             ev.append(_vote("valve_stuck", "stiction", ss_mv.op_travel_total, 0.0, 2.0, reason))
             score += 2.0
 
-    # ------------------------------------------------------------------ J, S and advice
-    # A sticky valve's slip jump J: the Hammerstein identification searches S and J
-    # jointly (Jelali 2008) and finds J where the ellipse cannot (thesis 4.5.2); its
-    # process model is also the one the compensation advice simulates.
+    # ------------------------------------------------------------------ J and advice
+    # A sticky valve's slip jump J comes from the identification; its process
+    # model is also the one the compensation advice simulates.
     fit = mc
-    if verdict == "stiction" and np.isfinite(S) and S > 0 and not pv_frozen:
+    if verdict == "stiction" and hf is None and np.isfinite(S) and S > 0 and not pv_frozen:
+        # S came from the model check alone: identify around it now
         hf = _run(failures, "identification", identify_hammerstein, op, pv, loop.ts, S0=S)
-        if hf is not None and np.isfinite(_f(getattr(hf, "J", np.nan))):
-            J = _f(hf.J)
-            fit = hf
-            S_id = _f(hf.S)
-            # The fit replays OP through the valve sample by sample: a gap (filled by
-            # interpolation) shifts every later stick and slip, so S is refined on
-            # gap-free records only (measured: 5 % of OP missing moved the fitted S
-            # by up to 30 %, the ellipse's by under 10 %).
-            gap_free = bool(np.isfinite(loop.op).all() and np.isfinite(loop.pv).all())
-            if gap_free and np.isfinite(S_id) and S_id > 0 and J >= cfg.refine_min_j_ratio * S_id:
-                # The fundamental-only ellipse reads a sharp PV-OP parallelogram
-                # narrow (20-35 % short on slow self-regulating loops); the valve
-                # model fitted to the whole record measures the band itself.
-                S, S_source = S_id, "identification"
+    if verdict == "stiction" and hf is not None and np.isfinite(_f(getattr(hf, "J", np.nan))):
+        J = _f(hf.J)
+        fit = hf
     comp = None
     if cfg.compensation and verdict == "stiction" and np.isfinite(S) and S > 0:
         comp = _run(failures, "compensation", advise, loop,
