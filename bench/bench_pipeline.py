@@ -26,7 +26,7 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 
 from app.report import report_from_diagnosis  # noqa: E402
-from engine.simulate import PI, fopdt, simulate_loop, thesis_process  # noqa: E402
+from engine.simulate import PI, Sinusoid, fopdt, simulate_loop, thesis_process  # noqa: E402
 from engine.types import Loop  # noqa: E402
 from engine.valves import Choudhury, Kano, Linear  # noqa: E402
 
@@ -43,6 +43,10 @@ def loops(n: int) -> list[tuple[str, Loop]]:
     out.append(("fopdt stiction, no MV", s.to_loop(name="b", with_mv=False)))
     s = simulate_loop(fopdt(1.0, 20.0, 5.0), PI(1.0, 20.0), Linear(), n, noise_var=0.1, rng=2)
     out.append(("fopdt healthy, no MV", s.to_loop(name="c", with_mv=False)))
+    # an oscillating healthy loop runs the identification and the model check too
+    s = simulate_loop(fopdt(1.0, 20.0, 5.0), PI(1.0, 20.0), Linear(), n, noise_var=0.01,
+                      disturbances=(Sinusoid(2.0, 200.0),), rng=3)
+    out.append(("fopdt external sinusoid", s.to_loop(name="d", with_mv=False)))
     return out
 
 
