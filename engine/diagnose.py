@@ -26,7 +26,7 @@ from engine.model_check import check_model
 from engine.oscillation import detect_oscillation
 from engine.quality import assess_quality
 from engine.quantify import quantify
-from engine.stickslip import StickSlipResult, find_stickslip
+from engine.stickslip import StickSlipConfig, StickSlipResult, find_stickslip
 from engine.types import Loop
 from engine.yamashita import yamashita
 
@@ -74,6 +74,11 @@ class DiagnoseConfig:
         (|phase| < 45 deg: a loop cycling at its crossover, whose sharp
         reversals a fitted jump can mimic -- seen on simulated aggressive
         loops); "always"; "off".
+    model_slip_min_gain : float
+        The slip-jump finding votes only where its held-out gain reaches this
+        (measured: a linear FOPDT loop under a 200 s sinusoidal load gained
+        0.11 from a fitted jump; the ISDB sticky loops' slip findings gain
+        0.30-0.69).
     horch_gate : bool
         Silence Horch's test where the identified PI is integral-dominant at
         the cycle (|phase| > 60 deg): OP = -C(jw) PV for any cycle, so the
@@ -126,6 +131,7 @@ class DiagnoseConfig:
     min_stuck_share: float = 0.05
     max_saturation: float = 0.15
     model_slip_vote: str = "gated"
+    model_slip_min_gain: float = 0.15
     horch_gate: bool = True
     horch_odd_weight: float = 1.0
     horch_even_weight: float = 1.0
@@ -543,7 +549,12 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None) -> LoopDiagnosis:
         dpv = np.convolve(np.diff(pv), np.ones(w) / w, mode="same")
         ss = _run(failures, "stickslip", find_stickslip, op[1:], dpv)
     else:
-        ss = _run(failures, "stickslip", find_stickslip, op, pv)
+        # Coarser scales (block means, for small slips under noise) only where no
+        # regular cycle is found: in an oscillating loop the crests of a smooth
+        # swing pass for holds on block means (measured: 4-9 false alarms among
+        # the 160 sinusoid-sweep loops).
+        ss_cfg = StickSlipConfig(scales=(1,)) if oscillating else None
+        ss = _run(failures, "stickslip", find_stickslip, op, pv, ss_cfg)
     ss_mv = _run(failures, "stickslip_mv", find_stickslip, op, mv) if mv is not None else None
 
     # ------------------------------------------------------------------ evidence
@@ -619,8 +630,10 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None) -> LoopDiagnosis:
             says = "n/a"
             why += "; but PV's half cycles are sinusoidal, not ramps: the holds are crests of the slope"
         ev.append(_vote("stickslip", says, ss.count, cfg.min_episodes, 1.0, why))
+        # The ramp reading is direct evidence only on the samples themselves: on
+        # block means a slow swing's crest can pass for a frozen PV.
         ramps = [ep for ep in ss.episodes if ep.stop - ep.start + 1 >= cfg.ramp_samples
-                 and abs(ep.op_travel) >= cfg.ramp_travel] if not sine_pv else []
+                 and abs(ep.op_travel) >= cfg.ramp_travel] if not sine_pv and ss.scale == 1 else []
         if ramps:
             # A long, clean ramp of OP with PV frozen, then a jump the way OP
             # pushed: the ISA ramp test (thesis 3.5.2) read off the record.
@@ -680,7 +693,8 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None) -> LoopDiagnosis:
             S_fit = _f(getattr(mc, "S", np.nan))
             if not np.isfinite(S) and np.isfinite(S_fit):
                 S, S_source = S_fit, "model_check"
-            slip = [f for f in (getattr(mc, "findings", None) or ()) if getattr(f, "cause", "") == "slip_jump"]
+            slip = [f for f in (getattr(mc, "findings", None) or ()) if getattr(f, "cause", "") == "slip_jump"
+                    and _f(getattr(f, "gain", np.nan)) >= cfg.model_slip_min_gain]
             fast_cycle = np.isfinite(ctrl_phase) and abs(ctrl_phase) < 45.0
             if slip and cfg.model_slip_vote == "gated" and fast_cycle:
                 slip = []

@@ -61,6 +61,16 @@ class StickSlipConfig:
         flat crest of a smooth swing, not a frozen PV: a stuck valve leaves
         PV settling monotonically towards its rest (first-order or
         overdamped process). 0 switches the check off.
+    scales : tuple of int
+        Block lengths at which the record is searched (block means of OP and
+        PV) when the samples themselves show no episode; the scale with the
+        most episodes is reported. A slip smaller than the sample noise band
+        (a small J under noise) shows on the means of long holds.
+    min_scale_samples : int
+        A scale is searched only while it leaves at least this many blocks.
+    max_reach_blocks : int
+        On block means the slip must reach 80 % of its jump within this many
+        blocks: a slip is a step at that scale, a smooth swing is not.
     """
 
     hold_sigmas: float = 3.0
@@ -73,6 +83,9 @@ class StickSlipConfig:
     range_fraction: float = 0.02
     ramp_resid: float = 10.0
     crest_sigmas: float = 2.0
+    scales: tuple[int, ...] = (1, 4, 16)
+    min_scale_samples: int = 100
+    max_reach_blocks: int = 3
 
 
 @dataclass(frozen=True)
@@ -126,6 +139,9 @@ class StickSlipResult:
         Share of candidates whose jump follows OP's push with the majority
         gain sign: ~1 for stick-slip, ~0.5 for holds and moves that chance
         (a disturbance) puts side by side.
+    scale : int
+        Block length (samples) of the means the episodes were found on (1: the
+        samples themselves).
     """
 
     episodes: tuple[Episode, ...]
@@ -138,6 +154,7 @@ class StickSlipResult:
     reason: str
     n_candidates: int = 0
     consistency: float = float("nan")
+    scale: int = 1
 
 
 @numba.njit(cache=True)
@@ -313,6 +330,33 @@ def find_stickslip(op: np.ndarray, pv: np.ndarray, config: StickSlipConfig | Non
     y = _finite("pv", pv)
     if u.size != y.size:
         raise InputError(f"op and pv must have the same length, got {u.size} and {y.size}")
+    best = _find_at_scale(u, y, cfg)
+    if best.pv_frozen or best.count:
+        return best
+    for m in cfg.scales:
+        nb = u.size // m
+        if m <= 1 or nb < cfg.min_scale_samples:
+            continue
+        # block means: the noise shrinks by sqrt(m) and stays white, so a slip
+        # smaller than the sample noise band but long holds show at this scale
+        ub = u[: nb * m].reshape(nb, m).mean(axis=1)
+        yb = y[: nb * m].reshape(nb, m).mean(axis=1)
+        r = _find_at_scale(ub, yb, cfg, max_reach=cfg.max_reach_blocks)
+        if r.count > best.count and not r.pv_frozen:
+            eps = tuple(Episode(ep.start * m, ep.stop * m + m - 1, ep.op_travel, ep.pv_jump) for ep in r.episodes)
+            best = StickSlipResult(eps, r.count, r.S, r.gain_sign, False, best.op_travel_total, r.pv_noise,
+                                   r.reason + f" (on {m}-sample means)", r.n_candidates, r.consistency, m)
+    return best
+
+
+def _find_at_scale(u: np.ndarray, y: np.ndarray, cfg: StickSlipConfig,
+                   max_reach: int | None = None) -> StickSlipResult:
+    """:func:`find_stickslip` on one time scale (u, y finite, same length).
+
+    ``max_reach``: the slip must reach 80 % of its jump within this many
+    samples of the scale (on block means: a slip is a step, a slow swing
+    leaving its crest takes many blocks).
+    """
     n = y.size
     op_range = float(np.ptp(u))
     op_step = _step_noise(u)
@@ -412,7 +456,9 @@ def find_stickslip(op: np.ndarray, pv: np.ndarray, config: StickSlipConfig | Non
     jump = np.zeros(s0.size)
     idx = np.nonzero(steady)[0]
     if idx.size:
-        jump[idx], _ = _excursions(ys, e0[idx].astype(np.int64), spans[idx], lvl0[idx])
+        jump[idx], reach_i = _excursions(ys, e0[idx].astype(np.int64), spans[idx], lvl0[idx])
+        if max_reach is not None:
+            jump[idx[reach_i > max_reach]] = 0.0
     jumps = np.abs(jump) >= cfg.jump_bands * 2.0 * band
     cand = steady & jumps
     if cfg.crest_sigmas > 0:

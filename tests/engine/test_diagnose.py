@@ -272,3 +272,13 @@ def test_linear_level_loop_under_a_sinusoidal_load_is_cleared(period, seed):
     # not the ramps a held valve makes: the loop is cleared, not left undecided.
     d = diagnose(_level_loop(Linear(), dist=(Sinusoid(1.5, period),), noise_var=0.05, seed=seed), FAST)
     assert d.verdict == "no_stiction", (d.reason, [(e.test, e.says, e.value) for e in d.evidence])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_noisy_fopdt_loop_under_a_slow_load_is_no_false_alarm(seed):
+    # A fitted slip jump buys a linear loop a little (held-out gain ~0.1) when
+    # the noise is high and the record short; that must not tip the verdict.
+    loop = sim_loop(fopdt(1.0, 20.0, 5.0), PI(1.0, 20.0), Linear(), 1000, noise_var=0.1,
+                    dist=(Sinusoid(1.0, 200.0),), seed=seed, skip=300, with_mv=False)
+    d = diagnose(loop)
+    assert d.verdict != "stiction", (d.reason, [(e.test, e.says, e.value) for e in d.evidence])

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from engine.errors import InputError
 from engine.simulate import PI, Sinusoid, fopdt, simulate_loop
-from engine.stickslip import find_stickslip
+from engine.stickslip import StickSlipConfig, find_stickslip
 from engine.valves import Kano, Linear
 
 
@@ -95,3 +95,24 @@ def test_stuck_phase_after_monotone_settling_is_kept(seed):
     op = np.where(t < 300, 50.0 + 0.01 * t, 53.0 + 0.002 * (t - 300)) + 0.01 * rng.standard_normal(t.size)
     r = find_stickslip(op, pv)
     assert r.count >= 1, r.reason
+
+
+def test_small_slip_under_noise_is_found_on_block_means():
+    # A Kano valve with a small slip (J = 0.5 %) on a slow FOPDT loop: PV holds for
+    # hundreds of samples while OP ramps, then moves by ~0.5 -- less than the
+    # sample noise band lets a jump be; on block means the noise shrinks. The
+    # valve's own episodes (on MV) are the truth each found one must match.
+    found = base = 0
+    for seed in range(6):
+        sim = simulate_loop(fopdt(1.0, 20.0, 5.0), PI(1.0, 20.0), Kano(5.0, 0.5), 4300, noise_var=0.01, rng=seed)
+        op, pv, mv = sim.op[300:], sim.pv[300:], sim.mv[300:]
+        base += find_stickslip(op, pv, StickSlipConfig(scales=(1,))).count
+        r = find_stickslip(op, pv)
+        true_slips = [ep.stop for ep in find_stickslip(op, mv).episodes]
+        for ep in r.episodes:
+            assert r.scale > 1
+            assert min(abs(ep.stop - t) for t in true_slips) <= 3 * r.scale, (seed, ep, true_slips)
+            assert 1.0 <= abs(ep.op_travel) <= 8.0  # OP travelled about the band S = 5 before the slip
+        found += r.count
+    assert base == 0
+    assert found >= 10, found
