@@ -28,9 +28,6 @@ import os
 import pathlib
 import secrets
 import shutil
-import signal
-import socket
-import subprocess
 import sys
 import tempfile
 import time
@@ -39,7 +36,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-VENV_BIN = pathlib.Path(sys.executable).parent
+sys.path.insert(0, str(ROOT))
+
+from tests.serverproc import Server  # noqa: E402 - the one launcher of real server processes
 
 
 def loop_csv(seed: int, n: int) -> bytes:
@@ -172,53 +171,6 @@ def wait_jobs(url: str, token: str, jobs: list[str], timeout_s: float) -> tuple[
     return time.perf_counter() - t, counts
 
 
-class LocalServer:
-    """``loopscope serve`` on a free loopback port with a throw-away SQLite database and data dir."""
-
-    def __init__(self, token: str, workdir: pathlib.Path | None = None) -> None:
-        self.token = token
-        self.dir = workdir or pathlib.Path(tempfile.mkdtemp(prefix="ls-load-"))
-        self._own_dir = workdir is None
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            self.port = s.getsockname()[1]
-        self.url = f"http://127.0.0.1:{self.port}"
-        self.log_path = self.dir / "server-load.log"
-        self.proc: subprocess.Popen | None = None
-
-    def start(self, timeout: float = 90.0) -> LocalServer:
-        import httpx
-
-        env = {**os.environ, "LOOPSCOPE_DATA_DIR": str(self.dir / "data"), "LOOPSCOPE_ADMIN_TOKEN": self.token,
-               "LOOPSCOPE_ROLLING_DEBOUNCE_S": "0", "PYTHONUNBUFFERED": "1"}
-        self.proc = subprocess.Popen(
-            [str(VENV_BIN / "loopscope"), "serve", "--host", "127.0.0.1", "--port", str(self.port),
-             "--db", f"sqlite:///{self.dir / 'var' / 'loopscope.db'}", "--no-examples"],
-            cwd=self.dir, env=env, stdout=open(self.log_path, "wb"), stderr=subprocess.STDOUT)  # noqa: SIM115
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"server exited: {self.log_path.read_text()[-2000:]}")
-            try:
-                if httpx.get(f"{self.url}/healthz", timeout=1).status_code == 200:
-                    return self
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.1)
-        raise RuntimeError("server did not start")
-
-    def stop(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(30)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-        if self._own_dir:
-            shutil.rmtree(self.dir, ignore_errors=True)
-
-
 def seed(url: str, token: str, k: int, rows: int = 2000) -> list[str]:
     """Upload ``k`` loops and wait for their analyses; returns their names."""
     import httpx
@@ -290,7 +242,8 @@ def main(argv: list[str] | None = None) -> int:
         url, token, pid = args.url, args.token, args.pid
     else:
         token = "bench-" + secrets.token_urlsafe(24)
-        server = LocalServer(token).start()
+        workdir = pathlib.Path(tempfile.mkdtemp(prefix="ls-load-"))
+        server = Server(workdir, f"sqlite:///{workdir / 'var' / 'loopscope.db'}", admin=token).start(timeout=90)
         url, pid = server.url, server.proc.pid
     failed = False
     loops: list[str] = []
@@ -307,6 +260,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if server is not None:
             server.stop()
+            shutil.rmtree(server.tmp, ignore_errors=True)
     return 1 if failed else 0
 
 
