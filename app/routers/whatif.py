@@ -12,6 +12,8 @@ identified from its data, and its noise level (engine.compensate.whatif).
 from __future__ import annotations
 
 import dataclasses
+import threading
+from collections import OrderedDict
 from typing import Annotated, Any, Literal
 
 import numpy as np
@@ -26,6 +28,31 @@ router = APIRouter(prefix=API_PREFIX, tags=["whatif"], responses=ERRORS)
 
 #: Points per series in the reply (the dashboard plots at most this many).
 MAX_POINTS = 2000
+
+#: Identified loop models by (loop, stored data version, S): an engineer tries
+#: several compensators and settings on one loop, and the Hammerstein fit (0.05 to
+#: 0.2 s) depends only on the data and S. New data is a new version, a new fit.
+FIT_CACHE_SIZE = 32
+_fits: OrderedDict[tuple[str, str, float], Any] = OrderedDict()
+_fits_lock = threading.Lock()
+
+
+def _loop_model(loop: Any, version: str, S: float) -> Any:
+    """The loop's identified Hammerstein model, from the cache when the data and S are the same."""
+    from engine.identify import identify_hammerstein
+
+    key = (str(loop.name), str(version), float(S))
+    with _fits_lock:
+        fit = _fits.get(key)
+        if fit is not None:
+            _fits.move_to_end(key)
+            return fit
+    fit = identify_hammerstein(loop.op, loop.pv, loop.ts, S0=S)
+    with _fits_lock:
+        _fits[key] = fit
+        while len(_fits) > FIT_CACHE_SIZE:
+            _fits.popitem(last=False)
+    return fit
 
 
 class WhatIfRequest(BaseModel):
@@ -82,13 +109,12 @@ def _floats(x: np.ndarray, step: int) -> list[float]:
     return [float(v) for v in np.asarray(x)[::step]]
 
 
-def _simulate(loop: Any, S: float, J: float | None, req: WhatIfRequest) -> dict[str, Any]:
-    """Identify the loop model and simulate both runs (runs in a worker thread)."""
+def _simulate(loop: Any, version: str, S: float, J: float | None, req: WhatIfRequest) -> dict[str, Any]:
+    """Identify the loop model (or take it from the cache) and simulate both runs (in a worker thread)."""
     from engine.compensate import compensator_from_name, whatif
-    from engine.identify import identify_hammerstein
 
     comp = compensator_from_name(req.compensator, ts=loop.ts, S=S, **(req.settings or {}))
-    fit = identify_hammerstein(loop.op, loop.pv, loop.ts, S0=S)
+    fit = _loop_model(loop, version, S)
     res = whatif(loop, fit, comp, S=S, J=J if J is not None else getattr(fit, "J", None), n=req.n)
     step = max(1, -(-res.t.size // MAX_POINTS))
     runs = {}
@@ -126,7 +152,7 @@ async def post_whatif(loop: str, store: StoreDep, files: FilesDep, _who: Reader,
     J = quant.get("J")
     data = await run_in_threadpool(files.loop, rec)
     try:
-        out = await run_in_threadpool(_simulate, data, float(S), None if J is None else float(J), req)
+        out = await run_in_threadpool(_simulate, data, rec.version, float(S), None if J is None else float(J), req)
     except ValueError as exc:  # engine.errors.InputError: unusable settings or data
         raise HTTPException(422, detail=f"what-if for loop {loop!r}: {exc}") from None
     return WhatIfReply(loop=loop, **out)

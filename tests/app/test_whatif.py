@@ -83,3 +83,30 @@ def test_whatif_needs_a_stiction_estimate(tmp_path: pathlib.Path, sqlite_url: st
         _upload(c, "FC203.csv", stiction_csv(5, n=1000))
         r = c.post("/api/v1/loops/FC203/whatif", json={"compensator": "backlash_inverse"})
         assert r.status_code == 409 and "no stiction estimate" in r.text
+
+
+def test_whatif_identifies_the_loop_model_once_per_data_version(tmp_path: pathlib.Path, sqlite_url: str,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    import engine.identify
+    from app.routers import whatif
+
+    calls = []
+    real = engine.identify.identify_hammerstein
+
+    def counting(*a, **k):  # noqa: ANN002, ANN003, ANN202
+        calls.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(engine.identify, "identify_hammerstein", counting)
+    monkeypatch.setattr(whatif, "_fits", type(whatif._fits)())
+    with app_client(tmp_path, sqlite_url, analyse=quick_report) as c:
+        _upload(c, "FC203.csv", stiction_csv(5, n=1500, S=10.0, J=7.0))
+        url = "/api/v1/loops/FC203/whatif"
+        first = c.post(url, json={"compensator": "backlash_inverse", "n": 1000})
+        again = c.post(url, json={"compensator": "knocker", "n": 1000})
+        assert first.status_code == again.status_code == 200
+        assert first.json()["without"] == again.json()["without"]  # the same loop model
+        assert len(calls) == 1
+        _upload(c, "FC203.csv", stiction_csv(6, n=1600, S=10.0, J=7.0))  # new data: a new model
+        assert c.post(url, json={"compensator": "knocker", "n": 1000}).status_code == 200
+        assert len(calls) == 2
