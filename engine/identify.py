@@ -914,6 +914,12 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
         # every other row: this fit only seeds the (S, J) grid
         lin_0 = fit_linear(v_0, pvq, lo_0, n, delays=delays, poles=poles, nb=2,
                            opp=OPPOSITE_TAP_GAIN, stride=2)
+        # a third start: the linear part of a half-band jump (J = S/2), fitted
+        # over every delay -- where both other starts settle on a long dead time
+        # that a wrong jump buys (measured on noisy slow loops: J read ~0)
+        lo_h = _burn_in(opq, S_ref, 0.5 * S_ref)
+        v_h = _valve_paths(opq, np.array([S_ref]), np.array([0.5 * S_ref]), np.zeros(1), float(n - 1), 0)
+        lin_h = fit_linear(v_h, pvq, lo_h, n, delays=delays, poles=poles, stride=2)
         # J and the linear part trade off (a larger jump with a smaller gain):
         # two rounds, each a J grid with the linear part fixed, then refitted
         # The prior band is an estimate (an ellipse or cluster fit, thesis
@@ -931,9 +937,10 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
             if k == 0:
                 # the J = 0 linear part is biased by the missing jump; the
                 # first route's (fitted with its J) is the other start
-                r_a = _candidate_rss(opq, pvq, Sg.ravel(), Jg.ravel(), lin_a.a, lin_a.d, lo_0, V=Vg)
-                if r_a.min() < r.min():
-                    r, lin_r = r_a, replace(lin_r, a=lin_a.a, d=lin_a.d)
+                for lin_s in (lin_a, lin_h):
+                    r_s = _candidate_rss(opq, pvq, Sg.ravel(), Jg.ravel(), lin_s.a, lin_s.d, lo_0, V=Vg)
+                    if r_s.min() < r.min():
+                        r, lin_r = r_s, replace(lin_r, a=lin_s.a, d=lin_s.d)
             i_r = int(np.argmin(r))
             S_r, J_r = float(Sg.ravel()[i_r]), float(Jg.ravel()[i_r])
             Sg, Jg = np.meshgrid(S_r + S_ref * S_SPAN / 8.0 * np.linspace(-1.0, 1.0, 5),
