@@ -446,8 +446,11 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None) -> LoopDiagnosis:
     OP-MV, or OP-PV without MV; ellipse/cluster quantification (thesis 4.5);
     Horch (1999), Singhal & Salsbury (2005), Rossi & Scali (2005) (on PV's
     half cycles against trapezoids for a level loop), He et al. (2007) on OP;
-    stuck-then-slip episodes; :func:`decide`; model check (J,
-    causes of misfit); advice.
+    stuck-then-slip episodes (on block means too where the samples show
+    none); the Hammerstein identification (Jelali 2008: S and J jointly, S
+    refined where it finds the slip); the model check (causes of misfit, its
+    baseline from that S; its slip jump votes); :func:`decide`; J from the
+    identification and the compensation advice for a sticky valve.
 
     Examples
     --------

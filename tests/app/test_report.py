@@ -42,6 +42,9 @@ def test_contract_keys_and_json():
     assert set(r["model_check"]["baseline"]) == {"model", "nrmse"}
     assert r["loop"] == "TIC101" and r["n"] == 1500
     assert r["verdict"] in ("stiction", "no_stiction", "inconclusive")
+    # beside the contract: where S comes from
+    assert r["quantification"]["S_source"] in ("identification", "ellipse_cluster", "stickslip_mv", "stickslip",
+                                               "model_check")
     json.dumps(r, allow_nan=False)
 
 
