@@ -37,9 +37,6 @@ VERDICTS = ("stiction", "no_stiction", "inconclusive")
 #: position, or a long clean OP ramp with PV frozen): one suffices.
 DIRECT_TESTS = ("stickslip_mv", "stickslip_ramp")
 CAUSES = ("stiction", "external_disturbance", "tuning", "none", "unknown")
-#: Tests that read stiction off the cycle's shape (nonlinearity, asymmetry,
-#: triangle/relay fits, the OP-PV phase): any other relay in the loop, such as
-#: OP clipped at its limits, makes the same shape.
 #: Samples over which dPV/dt of a level loop is averaged when no regular
 #: oscillation gives a period: the valve's held flow shows as a held slope
 #: only once the slope's noise (sqrt(2) sigma_pv / w) is well below the steps a
@@ -47,6 +44,9 @@ CAUSES = ("stiction", "external_disturbance", "tuning", "none", "unknown")
 #: sticky loops found 37 at 5 samples, 45 at 15, 49 at 20, 52 at 30 -- where
 #: a sinusoidal load's crest first passes for a held slope: 1 false alarm).
 NO_PERIOD_SLOPE_WINDOW = 20
+#: Tests that read stiction off the cycle's shape (nonlinearity, asymmetry,
+#: triangle/relay fits, the OP-PV phase): any other relay in the loop, such as
+#: OP clipped at its limits, makes the same shape.
 SHAPE_TESTS = ("bicoherence", "area_ratio", "curve_fit_index", "op_curve_fit", "horch_xcorr",
                "level_curve_fit")
 
@@ -106,14 +106,15 @@ class DiagnoseConfig:
         travelling at least ``ramp_travel`` % is a direct reading of stiction
         (an ISA ramp test in the record) and counts as a direct test.
     refine_min_j_ratio : float
-        The Hammerstein identification replaces the ellipse/cluster S of a
-        sticky loop only where it also finds the slip, J >= this share of its
+        The Hammerstein identification (run for every oscillating loop, or one
+        with stuck-then-slip episodes) replaces the ellipse/cluster S only
+        where it also finds the slip, J >= this share of its
         S: a fit that settles on J ~ 0 has fallen into the dead-band-like
         local minimum (a wrong, near-pure-delay process), where neither its S
         nor its J is credible; records with gaps keep the ellipse S (see
         :func:`diagnose`). Measured on 60 simulated slow FOPDT and
         second-order loops: median |S error| 24 % (ellipse/cluster) -> 14 %,
-        within 20 % on 39 instead of 5; on the 10 thesis Table 4.5/4.6 cases
+        within 20 % on 38 instead of 5; on the 10 thesis Table 4.5/4.6 cases
         median 4 % -> 0.2 %, but the two noise-free limit cycles S1J1 and S8J8
         read +22 % (their cost surface is a needle the grid misses).
     model_check : bool
