@@ -13,7 +13,7 @@ find_stickslip  -- episodes (start, stop, op_travel, pv_jump), their count, the
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numba
 import numpy as np
@@ -343,9 +343,10 @@ def find_stickslip(op: np.ndarray, pv: np.ndarray, config: StickSlipConfig | Non
         yb = y[: nb * m].reshape(nb, m).mean(axis=1)
         r = _find_at_scale(ub, yb, cfg, max_reach=cfg.max_reach_blocks)
         if r.count > best.count and not r.pv_frozen:
-            eps = tuple(Episode(ep.start * m, ep.stop * m + m - 1, ep.op_travel, ep.pv_jump) for ep in r.episodes)
-            best = StickSlipResult(eps, r.count, r.S, r.gain_sign, False, best.op_travel_total, r.pv_noise,
-                                   r.reason + f" (on {m}-sample means)", r.n_candidates, r.consistency, m)
+            # back to sample indices; OP's total travel is the samples' own
+            eps = tuple(replace(ep, start=ep.start * m, stop=ep.stop * m + m - 1) for ep in r.episodes)
+            best = replace(r, episodes=eps, op_travel_total=best.op_travel_total,
+                           reason=r.reason + f" (on {m}-sample means)", scale=m)
     return best
 
 

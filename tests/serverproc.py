@@ -14,6 +14,7 @@ import socket
 import subprocess
 import sys
 import time
+from types import EllipsisType
 
 VENV_BIN = pathlib.Path(sys.executable).parent
 
@@ -66,7 +67,7 @@ class Server:
             time.sleep(0.1)
         raise RuntimeError(f"server did not answer /healthz in {timeout} s:\n{log.read_text()[-3000:]}")
 
-    def client(self, token: str | None | type[Ellipsis] = ...):  # noqa: ANN201 - httpx.Client
+    def client(self, token: str | None | EllipsisType = ...):  # noqa: ANN201 - httpx.Client
         """An HTTP client with the admin token (default), another token, or none (``None``)."""
         import httpx
 
