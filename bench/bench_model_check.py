@@ -31,8 +31,6 @@ from engine.identify import identify_hammerstein  # noqa: E402
 from engine.model_check import check_model  # noqa: E402
 from engine.types import Loop  # noqa: E402
 
-ISDB = (ROOT / ".." / "shared" / "realdata" / "isdb").resolve()
-
 
 def _timed(fn, *args, **kw):
     t0, c0 = time.perf_counter(), time.process_time()
