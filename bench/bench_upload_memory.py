@@ -15,10 +15,7 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
-import os
 import pathlib
-import socket
-import subprocess
 import sys
 import tempfile
 import threading
@@ -28,13 +25,11 @@ import httpx
 import numpy as np
 import psutil
 
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from tests.serverproc import Server  # noqa: E402 - the one launcher of real server processes
+
 TOKEN = "bench-admin-token-" + "b" * 24
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _write_csv(path: pathlib.Path, mb: float) -> int:
@@ -66,34 +61,19 @@ def _rss(p: psutil.Process) -> tuple[float, float]:
 
 
 class _Server:
+    """A real server (tests.serverproc, the one launcher) with this benchmark's upload limit."""
+
     def __init__(self, tmp: pathlib.Path, name: str, size: int, scheduler: str | None) -> None:
-        self.port = _free_port()
-        self.base = f"http://127.0.0.1:{self.port}"
-        env = {**os.environ, "LOOPSCOPE_ADMIN_TOKEN": TOKEN, "LOOPSCOPE_DATA_DIR": str(tmp / name / "data"),
-               "LOOPSCOPE_MAX_UPLOAD_BYTES": str(size + 10_000_000)}
-        extra = ["--scheduler", scheduler] if scheduler else []
-        exe = pathlib.Path(sys.executable).parent / "loopscope"
         (tmp / name).mkdir()
-        self.proc = subprocess.Popen([str(exe), "serve", "--port", str(self.port), "--no-examples",
-                                      "--db", f"sqlite:///{tmp / name / 'db.sqlite'}", *extra], env=env,
-                                     cwd=tmp / name, stdout=open(tmp / name / "server.log", "wb"),  # noqa: SIM115
-                                     stderr=subprocess.STDOUT)
-        for _ in range(600):
-            try:
-                if httpx.get(f"{self.base}/healthz", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.1)
-        self.ps = psutil.Process(self.proc.pid)
+        extra = ("--no-examples", *(("--scheduler", scheduler) if scheduler else ()))
+        self.srv = Server(tmp / name, f"sqlite:///{tmp / name / 'db.sqlite'}", extra=extra, admin=TOKEN,
+                          env={"LOOPSCOPE_MAX_UPLOAD_BYTES": str(size + 10_000_000)}).start()
+        self.base = self.srv.url
+        self.ps = psutil.Process(self.srv.proc.pid)
         self.h = {"Authorization": f"Bearer {TOKEN}"}
 
     def stop(self) -> None:
-        self.proc.terminate()
-        try:
-            self.proc.wait(30)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
+        self.srv.stop()
 
 
 class _Peak:

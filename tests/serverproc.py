@@ -1,8 +1,10 @@
 """A real ``loopscope serve`` process on a loopback port, for tests and benchmarks.
 
-One launcher for the service tests (``tests/app/conftest.py``) and the load
-benchmark (``bench/bench_load.py``): start the console script, wait for
-``/healthz``, talk to it over HTTP, stop it (or kill -9 it).
+One launcher for the service and browser tests (``tests/app/conftest.py``,
+``tests/browser/conftest.py``) and the benchmarks that need a server
+(``bench/bench_load.py``, ``bench/bench_upload_memory.py``): start the console
+script, wait for ``/healthz``, talk to it over HTTP, make tokens, stop it (or
+kill -9 it).
 """
 
 from __future__ import annotations
@@ -29,8 +31,10 @@ class Server:
     """A real ``loopscope serve`` process on a loopback port."""
 
     def __init__(self, tmp: pathlib.Path, db_url: str, *, extra: tuple[str, ...] = ("--no-examples",),
-                 env: dict[str, str] | None = None, admin: str | None = None) -> None:
+                 env: dict[str, str] | None = None, admin: str | None = None,
+                 log_dir: pathlib.Path | None = None) -> None:
         self.tmp = tmp
+        self.log_dir = log_dir or tmp
         self.db_url = db_url
         self.extra = extra
         self.port = free_port()
@@ -43,13 +47,12 @@ class Server:
         else:
             self.env.pop("LOOPSCOPE_ADMIN_TOKEN", None)
         self.proc: subprocess.Popen | None = None
-        self.log = tmp / f"server-{self.port}.log"
         self.logs: list[pathlib.Path] = []
 
     def start(self, timeout: float = 60.0) -> Server:
         import httpx
 
-        log = self.tmp / f"server-{self.port}-{len(self.logs)}.log"
+        log = self.log_dir / f"server-{self.port}-{len(self.logs)}.log"
         self.logs.append(log)
         self.proc = subprocess.Popen(
             [str(VENV_BIN / "loopscope"), "serve", "--host", "127.0.0.1", "--port", str(self.port),
@@ -74,6 +77,13 @@ class Server:
         token = self.admin if token is ... else token
         headers = {"Authorization": f"Bearer {token}"} if token else {}
         return httpx.Client(base_url=self.url, headers=headers, timeout=60)
+
+    def token(self, read_only: bool = False) -> str:
+        """A new token from ``loopscope token create`` on the server's database."""
+        cmd = [str(VENV_BIN / "loopscope"), "token", "create", "--db", self.db_url]
+        out = subprocess.run(cmd + (["--read-only"] if read_only else []), env=self.env, cwd=self.tmp,
+                             capture_output=True, text=True, timeout=60, check=True)
+        return out.stdout.strip().splitlines()[-1].strip()
 
     def kill9(self) -> None:
         assert self.proc is not None

@@ -9,6 +9,7 @@ beyond a generous ceiling that only a stall would break.
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import importlib.util
 import pathlib
 import sys
@@ -29,6 +30,13 @@ def _bench():  # noqa: ANN202 - the bench module (bench/ is not a package)
     return mod
 
 
+def _run_async(coro):  # noqa: ANN001, ANN202
+    """asyncio.run in a thread of its own: a session-scoped Playwright (browser tests in the
+    same run) keeps an event loop running in the main thread."""
+    with concurrent.futures.ThreadPoolExecutor(1) as ex:
+        return ex.submit(asyncio.run, coro).result()
+
+
 def test_concurrent_clients_and_uploads_without_errors(server_factory, tmp_path: pathlib.Path) -> None:  # noqa: ANN001
     bench = _bench()
     srv = server_factory().start()
@@ -36,8 +44,8 @@ def test_concurrent_clients_and_uploads_without_errors(server_factory, tmp_path:
     loops = bench.seed(srv.url, ADMIN, 3, rows=1500)
     assert len(loops) == 3
     rss0 = bench.rss_mb(pid)
-    api = asyncio.run(bench.api_phase(srv.url, ADMIN, loops, clients=50, per_client=4, timeout_s=120))
-    up, jobs = asyncio.run(bench.upload_phase(srv.url, ADMIN, uploads=10, rows=1000, timeout_s=120))
+    api = _run_async(bench.api_phase(srv.url, ADMIN, loops, clients=50, per_client=4, timeout_s=120))
+    up, jobs = _run_async(bench.upload_phase(srv.url, ADMIN, uploads=10, rows=1000, timeout_s=120))
     waited, states = bench.wait_jobs(srv.url, ADMIN, jobs, 180)
     rss1 = bench.rss_mb(pid)
     fa, fu = api.figures(), up.figures()

@@ -13,15 +13,10 @@ import os
 import pathlib
 import secrets
 import shutil
-import socket
-import subprocess
-import sys
-import time
-import urllib.error
-import urllib.request
-from dataclasses import dataclass, field
 
 import pytest
+
+from tests.serverproc import Server  # the one launcher of real server processes
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 OUTPUT = ROOT / "test-output"
@@ -41,35 +36,6 @@ def _chromium() -> str:
     pytest.skip(reason)
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _loopscope() -> list[str]:
-    exe = pathlib.Path(sys.executable).with_name("loopscope")
-    return [str(exe)] if exe.is_file() else [sys.executable, "-m", "app.cli"]
-
-
-@dataclass
-class Server:
-    """A running ``loopscope serve``: where it listens and how to sign in."""
-
-    base: str
-    admin_token: str
-    env: dict[str, str]
-    db_url: str
-    log: pathlib.Path
-    proc: subprocess.Popen = field(repr=False)
-
-    def token(self, read_only: bool = False) -> str:
-        """A new token from ``loopscope token create`` on the server's database."""
-        cmd = [*_loopscope(), "token", "create", "--db", self.db_url] + (["--read-only"] if read_only else [])
-        out = subprocess.run(cmd, env=self.env, cwd=ROOT, capture_output=True, text=True, timeout=60, check=True)
-        return out.stdout.strip().splitlines()[-1].strip()
-
-
 @pytest.fixture(scope="session", autouse=True)
 def _fresh_screenshots() -> None:
     """Screenshots of this run only (stale ones from an earlier run would mislead)."""
@@ -86,38 +52,16 @@ def server(tmp_path_factory: pytest.TempPathFactory, chromium_path: str) -> Serv
     """``loopscope serve --no-examples`` on a free loopback port, temp data dir and SQLite db."""
     tmp = tmp_path_factory.mktemp("loopscope-browser")
     OUTPUT.mkdir(exist_ok=True)
-    port = _free_port()
-    token = "lsk_test_" + secrets.token_urlsafe(24)
-    db_url = f"sqlite:///{tmp / 'loopscope.db'}"
-    env = {**os.environ, "LOOPSCOPE_DB": db_url, "LOOPSCOPE_DATA_DIR": str(tmp / "data"),
-           "LOOPSCOPE_ADMIN_TOKEN": token, "PYTHONUNBUFFERED": "1"}
+    env = dict(os.environ)
     env.pop("LOOPSCOPE_SCHEDULER", None)
-    log = OUTPUT / "browser-server.log"
-    with open(log, "wb") as fh:
-        proc = subprocess.Popen([*_loopscope(), "serve", "--host", "127.0.0.1", "--port", str(port), "--no-examples"],
-                                cwd=ROOT, env=env, stdout=fh, stderr=subprocess.STDOUT)
-    base = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 90
-    while True:
-        if proc.poll() is not None:
-            pytest.fail(f"loopscope serve exited with {proc.returncode}:\n{log.read_text()[-3000:]}")
-        try:
-            with urllib.request.urlopen(base + "/healthz", timeout=2) as r:
-                if r.status == 200:
-                    break
-        except (urllib.error.URLError, ConnectionError, TimeoutError):
-            pass
-        if time.monotonic() > deadline:
-            proc.kill()
-            pytest.fail(f"loopscope serve did not answer /healthz within 90 s:\n{log.read_text()[-3000:]}")
-        time.sleep(0.3)
-    yield Server(base=base, admin_token=token, env=env, db_url=db_url, log=log, proc=proc)
-    proc.terminate()
+    srv = Server(tmp, f"sqlite:///{tmp / 'loopscope.db'}", env=env,
+                 admin="lsk_test_" + secrets.token_urlsafe(24), log_dir=OUTPUT)
     try:
-        proc.wait(timeout=20)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(timeout=10)
+        srv.start(timeout=90)
+    except RuntimeError as e:
+        pytest.fail(str(e))
+    yield srv
+    srv.stop()
 
 
 @pytest.fixture(scope="session")

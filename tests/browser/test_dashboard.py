@@ -65,7 +65,7 @@ def _numpy_csv(sticky: bool, seed: int) -> str:
 
 
 def _get_json(server, path: str) -> dict:
-    req = urllib.request.Request(server.base + path, headers={"Authorization": f"Bearer {server.admin_token}"})
+    req = urllib.request.Request(server.url + path, headers={"Authorization": f"Bearer {server.admin}"})
     with urllib.request.urlopen(req, timeout=30) as r:
         return json.loads(r.read())
 
@@ -81,9 +81,9 @@ def _drop_files(page, selector: str, files: dict[str, str]) -> None:
 
 
 def _sign_in_with_form(page, server) -> None:
-    page.goto(server.base + "/")
+    page.goto(server.url + "/")
     page.wait_for_selector("#signin:not([hidden])")
-    page.fill("#signin-token", server.admin_token)
+    page.fill("#signin-token", server.admin)
     page.click("#signin-form button[type=submit]")
     page.wait_for_selector("#main:not([hidden])")
 
@@ -113,11 +113,11 @@ def uploaded() -> dict:
 
 def test_upload_triage_loop_page_and_exports(server, page, shot, downloads_dir, uploaded):
     # --- sign in with the form ------------------------------------------------------------
-    page.goto(server.base + "/")
+    page.goto(server.url + "/")
     page.wait_for_selector("#signin:not([hidden])")
     shot(page, "signin")
     _sign_in_with_form(page, server)
-    assert page.evaluate("sessionStorage.getItem('loopscope.token')") == server.admin_token
+    assert page.evaluate("sessionStorage.getItem('loopscope.token')") == server.admin
     page.wait_for_selector("#loops-body tr")
     shot(page, "empty-list")
 
@@ -285,7 +285,7 @@ def test_html_export_opens_offline(browser, uploaded, shot):
 
 def test_read_only_token_sees_no_write_controls(server, page, shot, uploaded):
     token = server.token(read_only=True)
-    page.goto(f"{server.base}/?verdict=stiction&token={token}")
+    page.goto(f"{server.url}/?verdict=stiction&token={token}")
     page.wait_for_selector("#main:not([hidden])")
     assert "token=" not in page.url, "the token stayed in the address bar"
     assert "verdict=stiction" in page.url, "other query parameters must survive"
@@ -298,7 +298,7 @@ def test_read_only_token_sees_no_write_controls(server, page, shot, uploaded):
     assert page.evaluate("document.body.classList.contains('read-only')")
     shot(page, "read-only")
     if uploaded.get("html"):  # reading still works, and the loop page has no write control either
-        page.goto(f"{server.base}/loops/{STICKY}")
+        page.goto(f"{server.url}/loops/{STICKY}")
         page.wait_for_selector("body[data-ready='1']", timeout=60_000)
         assert page.locator("#role-msg").is_visible()
         shot(page, "read-only-loop")
@@ -306,7 +306,7 @@ def test_read_only_token_sees_no_write_controls(server, page, shot, uploaded):
 
 def test_rejected_file_gets_a_clear_message(server, page, shot):
     page.console_watch.allow("422")
-    page.goto(f"{server.base}/?token={server.admin_token}")
+    page.goto(f"{server.url}/?token={server.admin}")
     page.wait_for_selector("#main:not([hidden])")
     _drop_files(page, "#dropzone", {"nonsense.csv": "a,b,c\nx,y,z\n1,2,3\n"})
     page.wait_for_selector("#preview:not([hidden]) .notes li")
@@ -320,7 +320,7 @@ def test_rejected_file_gets_a_clear_message(server, page, shot):
 @pytest.mark.parametrize("width", [768, 1280])
 def test_layout_fits_and_is_keyboard_reachable(server, page, shot, width, uploaded):
     page.set_viewport_size({"width": width, "height": 1024})
-    page.goto(f"{server.base}/?token={server.admin_token}")
+    page.goto(f"{server.url}/?token={server.admin}")
     page.wait_for_selector("#loops-body tr")
     assert page.evaluate("document.documentElement.scrollWidth") <= width + 1, "the page scrolls sideways"
     shot(page, f"index-{width}")
@@ -333,12 +333,12 @@ def test_layout_fits_and_is_keyboard_reachable(server, page, shot, width, upload
     assert {"dropzone", "f-q", "f-verdict"} <= seen, seen
     assert "loop-link" in seen or page.locator("a.loop-link").count() == 0, seen
     if page.locator("a.loop-link").count():
-        page.goto(f"{server.base}/loops/{STICKY}")
+        page.goto(f"{server.url}/loops/{STICKY}")
         page.wait_for_selector("body[data-ready='1']", timeout=60_000)
         assert page.evaluate("document.documentElement.scrollWidth") <= width + 1, "the loop page scrolls sideways"
         shot(page, f"loop-{width}")
         # a healthy loop: no ellipse, no what-if (nothing to compensate), still no console error
-        page.goto(f"{server.base}/loops/{CLEAN}")
+        page.goto(f"{server.url}/loops/{CLEAN}")
         page.wait_for_selector("body[data-ready='1']", timeout=60_000)
         assert page.locator("#wi-controls").is_hidden()
         names = [t["name"] for t in _plot_data(page, "phase-plot")]
@@ -350,10 +350,10 @@ def test_export_routes_answer_for_unknown_loops_and_filter_the_csv(server, uploa
     """The exports router's own replies (the browser test above covers the happy path)."""
     import urllib.error
 
-    def status(path: str, token: str | None = server.admin_token) -> int:
+    def status(path: str, token: str | None = server.admin) -> int:
         headers = {"Authorization": f"Bearer {token}"} if token else {}
         try:
-            with urllib.request.urlopen(urllib.request.Request(server.base + path, headers=headers), timeout=60) as r:
+            with urllib.request.urlopen(urllib.request.Request(server.url + path, headers=headers), timeout=60) as r:
                 return r.status
         except urllib.error.HTTPError as e:
             return e.code
@@ -361,8 +361,8 @@ def test_export_routes_answer_for_unknown_loops_and_filter_the_csv(server, uploa
     assert status("/api/v1/loops/NO_SUCH_LOOP/export.html") == 404
     assert status("/api/v1/loops.csv", token=None) == 401
     assert status(f"/api/v1/loops/{STICKY}/export.html", token="wrong") == 401
-    req = urllib.request.Request(server.base + "/api/v1/loops.csv?verdict=no_stiction",
-                                 headers={"Authorization": f"Bearer {server.admin_token}"})
+    req = urllib.request.Request(server.url + "/api/v1/loops.csv?verdict=no_stiction",
+                                 headers={"Authorization": f"Bearer {server.admin}"})
     with urllib.request.urlopen(req, timeout=60) as r:
         assert r.headers["content-type"].startswith("text/csv")
         rows = list(csv.DictReader(io.StringIO(r.read().decode())))
@@ -374,7 +374,7 @@ def test_export_routes_answer_for_unknown_loops_and_filter_the_csv(server, uploa
 def test_triage_search_filter_sort_and_fleet_click(server, page, shot, uploaded):
     if not uploaded.get("html"):
         pytest.skip("needs the loops of the first test")
-    page.goto(f"{server.base}/?token={server.admin_token}")
+    page.goto(f"{server.url}/?token={server.admin}")
     page.wait_for_selector(f"#loops-body tr[data-loop='{CLEAN}']")
     loops = lambda: page.eval_on_selector_all("#loops-body tr[data-loop]", "rs => rs.map(r => r.dataset.loop)")  # noqa: E731
     # search by tag (server-side q), reflected in the address bar
@@ -399,13 +399,13 @@ def test_triage_search_filter_sort_and_fleet_click(server, page, shot, uploaded)
     page.wait_for_function(f"document.querySelector('#loops-body tr').dataset.loop === '{STICKY}'")
     assert "sort=-loop" in page.url
     # one loop per page: paging
-    page.goto(f"{server.base}/?limit=1")
+    page.goto(f"{server.url}/?limit=1")
     page.wait_for_selector("#loops-body tr[data-loop]")
     assert loops() == [STICKY] and page.inner_text("#pg-info") == "1–1 of 2"
     page.click("#pg-next")
     page.wait_for_function(f"document.querySelector('#loops-body tr').dataset.loop === '{CLEAN}'")
     # the fleet bar of 'no stiction' filters the list
-    page.goto(server.base + "/")
+    page.goto(server.url + "/")
     page.wait_for_selector("#fleet-plot .bars path")
     page.evaluate("""() => { const gd = document.getElementById('fleet-plot');
         gd.emit('plotly_click', {points: [{data: gd.data[0], customdata: 'no_stiction'}]}); }""")
@@ -417,7 +417,7 @@ def test_triage_search_filter_sort_and_fleet_click(server, page, shot, uploaded)
 
 def test_upload_preview_reads_the_three_csv_shapes(server, page):
     """The client-side header parse: one loop per file, TAG.ROLE columns, a long historian export."""
-    page.goto(f"{server.base}/?token={server.admin_token}")
+    page.goto(f"{server.url}/?token={server.admin}")
     page.wait_for_selector("#main:not([hidden])")
     got = page.evaluate("""async () => {
         const m = await import('/static/js/upload.js');
@@ -444,7 +444,7 @@ def test_edited_mapping_is_sent_and_used(server, page, shot):
     """
     rows = _simulated_csv(True, 4).splitlines()
     text = "\n".join(["t,sp,pv,mv"] + rows[1:]) + "\n"  # the op column named "mv"
-    page.goto(f"{server.base}/?token={server.admin_token}")
+    page.goto(f"{server.url}/?token={server.admin}")
     page.wait_for_selector("#main:not([hidden])")
     _drop_files(page, "#dropzone", {"DCS_MV_IS_OP.csv": text})
     row = page.locator("#preview-files tr[data-loop='DCS_MV_IS_OP']")
@@ -469,7 +469,7 @@ def test_edited_mapping_is_sent_and_used(server, page, shot):
 def test_wrong_token_and_oversized_upload_are_told_plainly(server, page, shot):
     # a wrong token: the sign-in form comes back with the reason (the 401s are expected)
     page.console_watch.allow("401")
-    page.goto(f"{server.base}/?token=not-a-token")
+    page.goto(f"{server.url}/?token=not-a-token")
     page.wait_for_selector("#signin:not([hidden]) #signin-msg .msg-error")
     assert "401" in page.inner_text("#signin-msg")
     assert page.evaluate("sessionStorage.getItem('loopscope.token')") is None
