@@ -48,7 +48,7 @@ NO_PERIOD_SLOPE_WINDOW = 20
 #: triangle/relay fits, the OP-PV phase): any other relay in the loop, such as
 #: OP clipped at its limits, makes the same shape.
 SHAPE_TESTS = ("bicoherence", "area_ratio", "curve_fit_index", "op_curve_fit", "horch_xcorr",
-               "level_curve_fit")
+               "level_curve_fit", "level_kink_kurtosis")
 
 
 @dataclass(frozen=True)
@@ -323,6 +323,9 @@ def decide(evidence: tuple[Evidence, ...], *, oscillating: bool, cfg: DiagnoseCo
     level_curve_fit      1       integrating loops: SI of PV's half cycles, sine
                                  against trapezoids (PV piecewise linear behind a
                                  sticky valve, sinusoidal under a sinusoidal load)
+    level_kink_kurtosis  1       integrating loops: kurtosis of PV's curvature;
+                                 <= 2.2 (sinusoidal) no, > 3 + 2 se (kinks between
+                                 ramps) stiction
     op_curve_fit         1       He et al. 2007: SI of OP's half cycles (triangle vs
                                  sine); n/a for integrating loops
     stickslip            1       >= min_episodes episodes covering >= min_coverage
@@ -537,6 +540,10 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None) -> LoopDiagnosis:
             # compared with the trapezoids there.
             dres["level_curve_fit"] = _run(failures, "level_curve_fit", disc.level_curve_fit_index, pv,
                                            period_samples=period)
+            # Its curvature: zero along the ramps, pulses at the slips (a peaked
+            # distribution), against a sinusoid's (the arcsine's 1.5).
+            dres["level_kink_kurtosis"] = _run(failures, "level_kink_kurtosis", disc.level_kink_kurtosis, pv,
+                                               period_samples=period)
         else:
             dres["curve_fit_index"] = _run(failures, "curve_fit_index", disc.curve_fit_index, pv,
                                            period_samples=period)

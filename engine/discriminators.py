@@ -15,6 +15,8 @@ op_curve_fit_index -- He et al. (2007): the same fits on OP's half cycles (trian
                       OP behind a sticky valve on a self-regulating process).
 level_curve_fit_index -- trapezoid (piecewise-linear) against sine fit of PV's half
                       cycles of an integrating (level) loop.
+level_kink_kurtosis -- kurtosis of PV's curvature of an integrating loop: kinks
+                      between ramps (sticky valve) or a sinusoid.
 
 Every function returns a :class:`Discrimination` with the figure, the
 thresholds, and what the figure says ("stiction", "no_stiction" or "n/a").
@@ -36,6 +38,7 @@ __all__ = [
     "curve_fit_index",
     "op_curve_fit_index",
     "level_curve_fit_index",
+    "level_kink_kurtosis",
     "half_cycles",
     "controller_phase",
 ]
@@ -666,7 +669,7 @@ def level_curve_fit_index(
     pv: np.ndarray,
     *,
     period_samples: float,
-    threshold: tuple[float, float] = (-0.05, 0.21),
+    threshold: tuple[float, float] = (0.03, 0.21),
     min_half_cycles: int = 2,
 ) -> Discrimination:
     """Piecewise-linear (trapezoid) against sine fit of PV's half cycles of an integrating loop.
@@ -682,7 +685,11 @@ def level_curve_fit_index(
         because the trapezoid family holds near-sinusoidal shapes: a sine beats
         the best trapezoid only narrowly (measured on the level sweep's
         oscillating loops: linear loops under sinusoidal loads median SI -0.13,
-        72 of 117 at <= -0.05; sticky loops never below +0.088).
+        72 of 117 at <= -0.05; sticky loops never below +0.088; on a separate
+        set of 190 oscillating simulated level loops -- other gains, dead
+        times, tunings, Kano and Choudhury valves -- sticky SI >= +0.07, linear
+        loops under sinusoidal loads up to +0.19, so the no-stiction side ends
+        at +0.03).
     min_half_cycles : int
         Fewer complete half cycles give "n/a".
 
@@ -719,3 +726,95 @@ def level_curve_fit_index(
 
 
 _TRAPEZOIDS = _trapezoid_bank(32)
+
+
+def level_kink_kurtosis(
+    pv: np.ndarray,
+    *,
+    period_samples: float,
+    no_stiction_below: float = 2.2,
+    z: float = 2.0,
+    min_periods: float = 2.0,
+) -> Discrimination:
+    """Kurtosis of PV's curvature at a twelfth of the cycle, for an integrating loop.
+
+    Parameters
+    ----------
+    pv : ndarray
+        Process variable (level) of an oscillating integrating loop.
+    period_samples : float
+        Oscillation period in samples (sets the scale w = period / 12).
+    no_stiction_below : float
+        Kurtosis at or below this says no stiction (a sinusoid's curvature has
+        kurtosis 1.5, Gaussian noise 3).
+    z : float
+        Standard errors by which the kurtosis must exceed the Gaussian 3 to say
+        stiction (the result's ``threshold[1]`` is that kurtosis, 3 + z se).
+    min_periods : float
+        Fewer periods in the record give "n/a".
+
+    Returns
+    -------
+    Discrimination
+        ``value`` is the kurtosis ``m4 / m2^2`` of ``c(t) = ys(t+w) - 2 ys(t) +
+        ys(t-w)``, ys the w-sample moving average of PV (test
+        ``"level_kink_kurtosis"``).
+
+    Notes
+    -----
+    Physics: behind an integrating process a stuck valve holds the flow
+    imbalance, so PV ramps at a constant slope and its curvature is zero; a
+    slip changes the slope in a step, a kink. So ``c`` (PV's curvature at
+    scale w) of a sticky level loop is zero between short pulses at the slips:
+    a peaked, heavy-tailed distribution (kurtosis above the Gaussian 3). A
+    sinusoidal load makes PV and its curvature sinusoidal, whose values pile up
+    at the crests (the arcsine distribution, kurtosis 1.5). Noise alone is
+    Gaussian (3), so noise pulls both towards the undecided middle and never
+    makes the stiction side: that needs the kurtosis above 3 by ``z`` of its
+    standard errors ``sqrt(24 / N)``, N the independent values of ``c``
+    (about one per 2 w samples). The idea of Horch (2000) for integrating
+    processes (the distribution of PV's second derivative: peaked for a
+    sticky valve, bimodal for a sinusoid), with the moment in place of a
+    histogram fit. The curvature does not use the half cycles, so it is a
+    property apart from :func:`level_curve_fit_index`'s shape fit.
+
+    References
+    ----------
+    Horch, A. (2000). Condition monitoring of control loops. PhD thesis, KTH
+    Stockholm.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> t = np.arange(2000)
+    >>> tri = 2 * np.abs((t / 200.0) % 1.0 - 0.5)  # triangular level
+    >>> level_kink_kurtosis(tri, period_samples=200.0).says
+    'stiction'
+    >>> level_kink_kurtosis(np.sin(2 * np.pi * t / 200.0), period_samples=200.0).says
+    'no_stiction'
+    """
+    test = "level_kink_kurtosis"
+    threshold = (float(no_stiction_below), float("nan"))
+    y = _clean("pv", pv)
+    if period_samples is None or not np.isfinite(period_samples) or period_samples < 24:
+        return _na(test, threshold, "no usable oscillation period for PV's curvature")
+    if y.size < min_periods * period_samples:
+        return _na(test, threshold, f"fewer than {min_periods:g} periods of PV")
+    w = int(max(2, round(period_samples / 12.0)))
+    c0 = np.concatenate(([0.0], np.cumsum(y)))
+    ys = (c0[w:] - c0[:-w]) / w
+    c = ys[2 * w:] - 2.0 * ys[w:-w] + ys[: -2 * w]
+    c = c - c.mean()
+    m2 = float(np.mean(c * c))
+    if c.size < 8 * w or m2 <= 0:
+        return _na(test, threshold, "PV's curvature is constant")
+    kurt = float(np.mean(c**4) / (m2 * m2))
+    n_ind = c.size / (2.0 * w)
+    se = float(np.sqrt(24.0 / n_ind))
+    threshold = (float(no_stiction_below), 3.0 + z * se)
+    says = _classify(kurt, threshold)
+    reason = (f"PV's curvature at {w} samples has kurtosis {kurt:.2f} (noise alone 3 +- {se:.2f}, "
+              f"stiction from {threshold[1]:.2f}): " + {"stiction": "kinks between straight ramps (a valve holding the flow, then slipping)",
+                                 "no_stiction": "sinusoidal curvature (a smooth swing, not ramps and kinks)",
+                                 "n/a": "between a sinusoid (1.5) and kinks"}[says])
+    return Discrimination(test, kurt, threshold, says, reason, int(round(y.size / period_samples * 2)))
