@@ -324,7 +324,7 @@ def decide(evidence: tuple[Evidence, ...], *, oscillating: bool, cfg: DiagnoseCo
                                  against trapezoids (PV piecewise linear behind a
                                  sticky valve, sinusoidal under a sinusoidal load)
     level_kink_kurtosis  1       integrating loops: kurtosis of PV's curvature;
-                                 <= 2.2 (sinusoidal) no, > 3 + 2 se (kinks between
+                                 <= 1.9 (sinusoidal) no, >= 3 + 2 se (kinks between
                                  ramps) stiction
     op_curve_fit         1       He et al. 2007: SI of OP's half cycles (triangle vs
                                  sine); n/a for integrating loops

@@ -732,7 +732,7 @@ def level_kink_kurtosis(
     pv: np.ndarray,
     *,
     period_samples: float,
-    no_stiction_below: float = 2.2,
+    no_stiction_below: float = 1.9,
     z: float = 2.0,
     min_periods: float = 2.0,
 ) -> Discrimination:
@@ -746,7 +746,9 @@ def level_kink_kurtosis(
         Oscillation period in samples (sets the scale w = period / 12).
     no_stiction_below : float
         Kurtosis at or below this says no stiction (a sinusoid's curvature has
-        kurtosis 1.5, Gaussian noise 3).
+        kurtosis 1.5, Gaussian noise 3). Not higher: ramps with a flat between
+        them (a valve slipping to a middle stop) put the kinks a quarter period
+        apart, and that dense pulse train reads about 2.2 (measured).
     z : float
         Standard errors by which the kurtosis must exceed the Gaussian 3 to say
         stiction (the result's ``threshold[1]`` is that kurtosis, 3 + z se).

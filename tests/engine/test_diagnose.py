@@ -282,3 +282,13 @@ def test_noisy_fopdt_loop_under_a_slow_load_is_no_false_alarm(seed):
                     dist=(Sinusoid(1.0, 200.0),), seed=seed, skip=300, with_mv=False)
     d = diagnose(loop)
     assert d.verdict != "stiction", (d.reason, [(e.test, e.says, e.value) for e in d.evidence])
+
+
+@pytest.mark.parametrize("period", [150.0, 300.0])
+@pytest.mark.parametrize("seed", [3, 4, 5])
+def test_level_loop_under_a_sinusoidal_load_is_cleared_on_other_tuning(period, seed):
+    # parameters apart from bench_isdb's sweep_level: the PV's sinusoidal half
+    # cycles (and, for the slow load, its curvature) now say no stiction
+    d = diagnose(_level_loop(Linear(), dist=(Sinusoid(1.5, period),), noise_var=0.05, seed=seed,
+                             ctrl=PI(0.7, 80.0)), FAST)
+    assert d.verdict == "no_stiction", d.reason

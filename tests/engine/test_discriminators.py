@@ -15,6 +15,7 @@ from engine.discriminators import (
     half_cycles,
     horch_xcorr,
     level_curve_fit_index,
+    level_kink_kurtosis,
     op_curve_fit_index,
 )
 from engine.errors import InputError, InsufficientData
@@ -166,3 +167,37 @@ def test_level_curve_fit_never_calls_a_noisy_sine_ramps(noise):
     # noise rounds both fits alike: it may leave the figure uncertain, never flip it
     for seed in range(3):
         assert level_curve_fit_index(sine(period=200, seed=seed, noise=noise), period_samples=200).says != "stiction"
+
+
+def test_level_kink_kurtosis_exact_shapes():
+    # a sinusoid's curvature is sinusoidal (arcsine distribution, kurtosis 1.5);
+    # a triangle's is zero between pulses at its kinks
+    t = np.arange(2400)
+    sn = level_kink_kurtosis(np.sin(2 * np.pi * t / 240.0), period_samples=240.0)
+    assert sn.test == "level_kink_kurtosis" and sn.value == pytest.approx(1.5, abs=0.05)
+    assert sn.says == "no_stiction"
+    tri = level_kink_kurtosis(2 * np.abs((t / 240.0) % 1.0 - 0.5), period_samples=240.0)
+    assert tri.says == "stiction", tri.reason
+
+
+@settings(max_examples=10, deadline=None)
+@given(period=st.integers(120, 400), noise=st.sampled_from([0.01, 0.05, 0.15]), seed=st.integers(0, 1000))
+def test_level_kink_kurtosis_never_clears_the_ramps_of_a_sticky_level(period, noise, seed):
+    # ramps and flats (a Kano valve's middle stop) put kinks close together: the
+    # curvature is dense, but never sinusoidal
+    r = level_kink_kurtosis(_level_behind_sticky_valve(period=period, noise=noise, seed=seed),
+                            period_samples=period)
+    assert r.says != "no_stiction", r.reason
+
+
+@settings(max_examples=20, deadline=None)
+@given(period=st.integers(30, 400), seed=st.integers(0, 10_000))
+def test_level_kink_kurtosis_noise_alone_is_never_kinks(period, seed):
+    r = level_kink_kurtosis(np.random.default_rng(seed).normal(size=2000), period_samples=period)
+    assert r.says != "stiction", r.reason
+
+
+def test_level_kink_kurtosis_invalid_input():
+    with pytest.raises(InsufficientData):
+        level_kink_kurtosis(np.ones(10), period_samples=100.0)
+    assert level_kink_kurtosis(sine(), period_samples=float("nan")).says == "n/a"
