@@ -774,16 +774,18 @@ def level_kink_kurtosis(
     Gaussian (3), so noise pulls both towards the undecided middle and never
     makes the stiction side: that needs the kurtosis above 3 by ``z`` of its
     standard errors ``sqrt(24 / N)``, N the independent values of ``c``
-    (about one per 2 w samples). The idea of Horch (2000) for integrating
-    processes (the distribution of PV's second derivative: peaked for a
-    sticky valve, bimodal for a sinusoid), with the moment in place of a
-    histogram fit. The curvature does not use the half cycles, so it is a
+    (about one per 2 w samples). The idea of Horch and Isaksson's test for
+    integrating processes (the distribution of PV's filtered second
+    derivative: a single peak for a sticky valve, two for a sinusoid), with
+    the fourth moment in place of their fit of the distribution. The curvature does not use the half cycles, so it is a
     property apart from :func:`level_curve_fit_index`'s shape fit.
 
     References
     ----------
+    Horch, A., Isaksson, A.J. (2001). Detection of valve stiction in
+    integrating processes. Proc. European Control Conference, Porto.
     Horch, A. (2000). Condition monitoring of control loops. PhD thesis, KTH
-    Stockholm.
+    Stockholm (thesis reference [19]).
 
     Examples
     --------
