@@ -239,6 +239,9 @@ def _gram(F, Z, y, d, nb, lo, hi, stride=1):
     q = m * nb + p + 1
     G = np.zeros((q, q))
     b = np.zeros(q)
+    if m == 1 and p == 0 and nb <= 2:
+        yy = _gram_one(F[0], y, d, nb, lo, hi, stride, G, b)
+        return G, b, yy
     r = np.empty(q)
     yy = 0.0
     for t in range(lo, hi, stride):
@@ -322,6 +325,65 @@ def _small_solve(A, x):
 
 
 @numba.njit(cache=True)
+def _gram_one(u, y, d, nb, lo, hi, stride, G, b):
+    """:func:`_gram` for one valve column of one or two taps and no loads, in place.
+
+    The sums are kept in scalars, which the compiler holds in registers (the
+    general loop is three times slower); returns sum y^2.
+    """
+    s00 = 0.0
+    s01 = 0.0
+    s11 = 0.0
+    s0 = 0.0
+    s1 = 0.0
+    m = 0.0
+    sy0 = 0.0
+    sy1 = 0.0
+    sy = 0.0
+    syy = 0.0
+    for t in range(lo, hi, stride):
+        yt = y[t]
+        if yt != yt:  # NaN: a gap in PV carries no information
+            continue
+        t0 = t - d
+        u0 = u[t0 if t0 >= 0 else 0]
+        s00 += u0 * u0
+        s0 += u0
+        sy0 += u0 * yt
+        if nb == 2:
+            t1 = t0 - 1
+            u1 = u[t1 if t1 >= 0 else 0]
+            s01 += u0 * u1
+            s11 += u1 * u1
+            s1 += u1
+            sy1 += u1 * yt
+        m += 1.0
+        sy += yt
+        syy += yt * yt
+    if nb == 1:
+        G[0, 0] = s00
+        G[0, 1] = s0
+        G[1, 0] = s0
+        G[1, 1] = m
+        b[0] = sy0
+        b[1] = sy
+    else:
+        G[0, 0] = s00
+        G[0, 1] = s01
+        G[1, 0] = s01
+        G[1, 1] = s11
+        G[0, 2] = s0
+        G[2, 0] = s0
+        G[1, 2] = s1
+        G[2, 1] = s1
+        G[2, 2] = m
+        b[0] = sy0
+        b[1] = sy1
+        b[2] = sy
+    return syy
+
+
+@numba.njit(cache=True)
 def _batch_gain_fit(U, y, d, nb, lo, hi, stride=1, opp=NO_OPPOSITE_TAPS):
     """For each row of U (k, n): least squares ``y[t] ~ sum_j b_j U[t-d-j] + c`` on [lo, hi).
 
@@ -333,27 +395,12 @@ def _batch_gain_fit(U, y, d, nb, lo, hi, stride=1, opp=NO_OPPOSITE_TAPS):
     rss = np.empty(k)
     G = np.empty((q, q))
     b = np.empty(q)
-    r = np.empty(q)
+    Z = np.empty((0, U.shape[1]))
     for i in range(k):
-        G[:, :] = 0.0
-        b[:] = 0.0
-        syy = 0.0
-        for t in range(lo, hi, stride):
-            yt = y[t]
-            if yt != yt:
-                continue
-            for j in range(nb):
-                tt = t - d - j
-                r[j] = U[i, tt if tt >= 0 else 0]
-            r[nb] = 1.0
-            for u in range(q):
-                b[u] += r[u] * yt
-                for v in range(u, q):
-                    G[u, v] += r[u] * r[v]
-            syy += yt * yt
-        for u in range(q):
-            for v in range(u):
-                G[u, v] = G[v, u]
+        if nb <= 2:
+            syy = _gram_one(U[i], y, d, nb, lo, hi, stride, G, b)
+        else:
+            G, b, syy = _gram(U[i:i + 1], Z, y, d, nb, lo, hi, stride)
         # same-sign numerator taps, as in every fit of the linear part
         _, acc = _same_sign_solve(G, b, syy, 1, nb, opp)
         rss[i] = acc
