@@ -126,6 +126,7 @@ def _plots(d: LoopDiagnosis) -> dict:
     if mc is not None:
         mcp = {"t": _down(_g(mc, "t")), "pv": _down(_g(mc, "pv")), "baseline": _down(_g(mc, "baseline_sim")),
                "final": _down(_g(mc, "final_sim")), "residual": _down(_g(mc, "residual")),
+               "op": _down(_g(mc, "op")),
                "spectrum": {"period_s": _down(_g(mc, "period_s")), "power": _down(_g(mc, "power")),
                             "peaks_s": json_safe(list(_g(mc, "peaks_s", ()) or ()))},
                "steps": [{"model": json_safe(_g(s_, "model")), "nrmse": json_safe(_g(s_, "nrmse")),

@@ -145,7 +145,12 @@ function renderModelCheck(r) {
         ? el("p", { class: "muted" }, "no finding: the baseline explains the data")
         : "",
   );
-  return Promise.all([plot("mc-plot", P.modelCheckFigure(pmc), "simulated PV not available"), plot("mc-spectrum", P.spectrumFigure(pmc), "residual spectrum not available")]);
+  return Promise.all([
+    plot("mc-plot", P.modelCheckFigure(pmc), "simulated PV not available"),
+    plot("mc-spectrum", P.spectrumFigure(pmc), "residual spectrum not available"),
+    plot("mc-residual", P.residualFigure(pmc), "residual against the operating point not available"),
+    plot("mc-phase", P.modelPhaseFigure(pmc), "simulated phase plot not available"),
+  ]);
 }
 
 function renderCompensation(r) {
@@ -337,7 +342,7 @@ async function load() {
   }
   if (!row) {
     say(msg, `No loop named “${loop}”. Upload it on the triage page.`, "error");
-    for (const id of ["trend-plot", "phase-plot", "bic-plot", "yam-plot", "mc-plot", "mc-spectrum", "hist-plot"]) na(id, "not available");
+    for (const id of ["trend-plot", "phase-plot", "bic-plot", "yam-plot", "mc-plot", "mc-spectrum", "mc-residual", "mc-phase", "hist-plot"]) na(id, "not available");
     document.body.dataset.ready = "1";
     return;
   }
@@ -351,7 +356,7 @@ async function load() {
     report = await api(base + "/report");
   } catch (err) {
     say(msg, err.status === 404 ? `No analysed loop named “${loop}”.` : `Could not load the report: ${err.message}`, "error");
-    for (const id of ["trend-plot", "phase-plot", "bic-plot", "yam-plot", "mc-plot", "mc-spectrum", "hist-plot"]) na(id, "not available");
+    for (const id of ["trend-plot", "phase-plot", "bic-plot", "yam-plot", "mc-plot", "mc-spectrum", "mc-residual", "mc-phase", "hist-plot"]) na(id, "not available");
     return;
   }
   document.body.dataset.loop = loop;

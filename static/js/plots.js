@@ -1,4 +1,4 @@
-// Plotly figure builders for the loop page, from report.plots (COMMON.md) and
+// Plotly figure builders for the loop page, from report.plots (app/report.py) and
 // the series / what-if / history routes. Each returns {data, layout} or null
 // when its block is missing, so the page can say "not available".
 import { SEVERITY_COLOR, severityOf } from "./common.js";
@@ -123,6 +123,51 @@ export function spectrumFigure(mc) {
 }
 
 /** Normalise a /series answer: {t, sp, pv, op, mv} (also nested under `series`). */
+/** Medians of y in `bins` equal-width bins of x (bins with fewer than 5 points left out). */
+function binnedMedians(x, y, bins = 12) {
+  const xs = [];
+  const ys = [];
+  const pts = x.map((v, i) => [v, y[i]]).filter(([a, b]) => finite(a) && finite(b));
+  if (pts.length < 10) return { x: xs, y: ys };
+  const lo = Math.min(...pts.map((q) => q[0]));
+  const hi = Math.max(...pts.map((q) => q[0]));
+  if (!(hi > lo)) return { x: xs, y: ys };
+  const w = (hi - lo) / bins;
+  for (let k = 0; k < bins; k++) {
+    const v = pts.filter(([a]) => a >= lo + k * w && (k === bins - 1 ? a <= hi : a < lo + (k + 1) * w)).map((q) => q[1]).sort((a, b) => a - b);
+    if (v.length < 5) continue;
+    xs.push(lo + (k + 0.5) * w);
+    ys.push(v.length % 2 ? v[(v.length - 1) / 2] : 0.5 * (v[v.length / 2 - 1] + v[v.length / 2]));
+  }
+  return { x: xs, y: ys };
+}
+
+/** The baseline's residual (measured - simulated PV) against the operating point (OP): a
+ * trend with OP points at the valve's characteristic, a spread at one OP at a load. */
+export function residualFigure(mc) {
+  if (!mc || !arr(mc.op).length || !arr(mc.residual).length || mc.op.length !== mc.residual.length) return null;
+  const t = arr(mc.t);
+  const held = (i) => finite(mc.t_split) && t.length === mc.op.length && t[i] >= mc.t_split;
+  const fitIdx = mc.op.map((_, i) => i).filter((i) => !held(i));
+  const heldIdx = mc.op.map((_, i) => i).filter((i) => held(i));
+  const data = [
+    { type: "scatter", mode: "markers", name: "fit part", x: fitIdx.map((i) => mc.op[i]), y: fitIdx.map((i) => mc.residual[i]), marker: { color: C.base, size: 3, opacity: 0.6 } },
+  ];
+  if (heldIdx.length) data.push({ type: "scatter", mode: "markers", name: "held-out part", x: heldIdx.map((i) => mc.op[i]), y: heldIdx.map((i) => mc.residual[i]), marker: { color: C.pv, size: 3, opacity: 0.6 } });
+  const m = binnedMedians(mc.op, mc.residual);
+  if (m.x.length) data.push({ type: "scatter", mode: "lines+markers", name: "median per OP bin", x: m.x, y: m.y, line: { color: "#b3261e", width: 2 } });
+  return { data, layout: { ...BASE, xaxis: { title: { text: "operating point: OP (%)" } }, yaxis: { title: { text: "residual: PV - baseline" }, zeroline: true } } };
+}
+
+/** The simulated phase plot (PV against OP) over the measured one. */
+export function modelPhaseFigure(mc) {
+  if (!mc || !arr(mc.op).length || !arr(mc.pv).length || mc.op.length !== mc.pv.length) return null;
+  const data = [{ type: "scatter", mode: "lines", name: "measured PV vs OP", x: mc.op, y: mc.pv, line: { color: C.sp, width: 1 } }];
+  if (arr(mc.baseline).length === mc.op.length) data.push({ type: "scatter", mode: "lines", name: "baseline", x: mc.op, y: mc.baseline, line: { color: C.op, width: 1, dash: "dot" }, visible: "legendonly" });
+  if (arr(mc.final).length === mc.op.length) data.push({ type: "scatter", mode: "lines", name: "final model", x: mc.op, y: mc.final, line: { color: C.sim, width: 1.2 }, opacity: 0.7 });
+  return { data, layout: { ...BASE, xaxis: { title: { text: "OP (%)" } }, yaxis: { title: { text: "PV" } } } };
+}
+
 export function normSeries(res) {
   const s = res && (res.series || res);
   if (!s) return null;

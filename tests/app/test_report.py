@@ -61,6 +61,23 @@ def test_plots_block():
     assert r["yamashita"]["pair"] == "op-pv"
 
 
+def test_model_check_plots_align_op_residual_and_phase():
+    """The dashboard's residual-against-OP and simulated phase plots need OP, PV, the
+    baseline and the residual on one time grid: residual = measured - baseline PV, and
+    OP is the loop's own OP on that grid."""
+    s = simulate_loop(thesis_process(), PI(0.15, 1.0), Choudhury(6.0, 4.0), 1700, rng=0)
+    loop = Loop(pv=s.pv[200:], op=s.op[200:], sp=s.sp[200:], ts=1.0, name="FIC7")
+    mc = report_from_diagnosis(diagnose(loop))["plots"]["model_check"]
+    n = len(mc["t"])
+    assert n > 100 and all(len(mc[k]) == n for k in ("op", "pv", "baseline", "final", "residual"))
+    pv, base, res = (np.asarray(mc[k], float) for k in ("pv", "baseline", "residual"))
+    assert np.allclose(res, pv - base, atol=1e-9)
+    # OP on the check's grid is the loop's OP at the check's time stamps
+    t = np.asarray(mc["t"], float)
+    idx = np.rint((t - t[0]) / loop.ts).astype(int)
+    assert np.allclose(mc["op"], loop.op[idx])
+
+
 def test_json_safe_converts():
     out = json_safe({"a": np.float64("nan"), "b": np.arange(3), "c": (np.int64(2), np.inf), "d": np.bool_(True)})
     assert out == {"a": None, "b": [0, 1, 2], "c": [2, None], "d": True}

@@ -209,9 +209,24 @@ def test_upload_triage_loop_page_and_exports(server, page, shot, downloads_dir, 
     shot(page.locator("#phase"), "phase-plot")
 
     # --- the other sections drew something or said "not available" ------------------------
-    for sec in ("bic-plot", "yam-plot", "mc-plot", "mc-spectrum", "hist-plot"):
+    for sec in ("bic-plot", "yam-plot", "mc-plot", "mc-spectrum", "mc-residual", "mc-phase", "hist-plot"):
         drawn = page.evaluate(f"!!document.getElementById('{sec}').data || !!document.querySelector('#{sec} .na')")
         assert drawn, sec
+
+    # --- the model check: simulated phase plot over the measured one, residual against OP --
+    mcp = report["plots"]["model_check"]
+    assert mcp and mcp["op"], "the sticky loop has a model check"
+    mph = _plot_data(page, "mc-phase")
+    assert _trace(mph, "measured PV vs OP")["x"] == pytest.approx(mcp["op"])
+    assert _trace(mph, "measured PV vs OP")["y"] == pytest.approx(mcp["pv"])
+    assert _trace(mph, "final model")["y"] == pytest.approx(mcp["final"])
+    res = _plot_data(page, "mc-residual")
+    pts = [(x, y) for tr in res if tr["name"] in ("fit part", "held-out part") for x, y in zip(tr["x"], tr["y"], strict=True)]
+    want = sorted(zip(mcp["op"], mcp["residual"], strict=True))
+    assert len(pts) == len(want)
+    assert [c for xy in sorted(pts) for c in xy] == pytest.approx([c for xy in want for c in xy])
+    assert _trace(res, "held-out part")["x"], "the held-out part is marked"
+    shot(page.locator("#mc"), "model-check")
 
     # --- the trend refines on zoom ---------------------------------------------------------
     trend = _plot_data(page, "trend-plot")
