@@ -967,6 +967,11 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
         lo_h = _burn_in(opq, S_ref, 0.5 * S_ref)
         v_h = _valve_paths(opq, np.array([S_ref]), np.array([0.5 * S_ref]), np.zeros(1), float(n - 1), 0)
         lin_h = fit_linear(v_h, pvq, lo_h, n, delays=delays, poles=poles, stride=2)
+        # a fourth: the linear part of OP itself (no valve), where every valve
+        # start above freezes or lags the valve into a wrong pole (measured: the
+        # thesis loop with J = S, whose limit cycle OP barely passes the band)
+        lin_l = fit_linear(opq[None, :], pvq, 0, n, delays=delays, poles=poles, nb=2,
+                           opp=OPPOSITE_TAP_GAIN, stride=2)
         # J and the linear part trade off (a larger jump with a smaller gain):
         # two rounds, each a J grid with the linear part fixed, then refitted
         # The prior band is an estimate (an ellipse or cluster fit, thesis
@@ -984,7 +989,7 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
             if k == 0:
                 # the J = 0 linear part is biased by the missing jump; the
                 # first route's (fitted with its J) is the other start
-                for lin_s in (lin_a, lin_h):
+                for lin_s in (lin_a, lin_h, lin_l):
                     r_s = _candidate_rss(opq, pvq, Sg.ravel(), Jg.ravel(), lin_s.a, lin_s.d, lo_0, V=Vg)
                     if r_s.min() < r.min():
                         r, lin_r = r_s, replace(lin_r, a=lin_s.a, d=lin_s.d)

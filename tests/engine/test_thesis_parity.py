@@ -65,8 +65,6 @@ def test_tables_4_5_4_6_S_within_10_percent(name, valve, var, S_true):
     S_thesis = d.quantification.S
     assert abs(S_thesis - S_true) <= 0.10 * S_true, (name, S_thesis)
     # The reported S (refined by the Hammerstein fit where it finds the slip)
-    # stays within 10 % on the noisy Table 4.5 records; a noise-free limit
-    # cycle's cost surface is a needle the grid can miss (S1J1, S8J8: +22 %).
-    if var > 0:
-        assert abs(d.S - S_true) <= 0.10 * S_true, (name, d.S, d.S_source)
-    assert abs(d.S - S_true) <= 0.25 * S_true, (name, d.S, d.S_source)
+    # is within 10 % as well, the noise-free limit cycles included (their cost
+    # surface is a needle: the fit starts from OP's own linear part there).
+    assert abs(d.S - S_true) <= 0.10 * S_true, (name, d.S, d.S_source)
