@@ -16,6 +16,7 @@ limit-cycle-only loops (:func:`j_sweep`, 160 cases).
 
 from __future__ import annotations
 
+import dataclasses
 import pathlib
 import statistics
 import sys
@@ -123,7 +124,7 @@ def j_accuracy(n: int = 4000) -> None:
               f"{100 * statistics.median(e):.0f} %, max {100 * max(e):.0f} %")
 
 
-def j_sweep(n: int = 5000, with_check: bool = True) -> None:
+def j_sweep(n: int = 5000, with_check: bool = True, skip: int = 0) -> None:
     """Blind set for J on constant-setpoint, limit-cycle-only loops (issue 4).
 
     Choudhury and Kano valves, four processes, PI tunings that limit-cycle,
@@ -131,6 +132,10 @@ def j_sweep(n: int = 5000, with_check: bool = True) -> None:
     truth times a factor drawn in [0.9, 1.1] per case (a quantify estimate
     is never exact). Prints the J of identify_hammerstein (and of the model
     check, which the report carries) per case and the share within 40 %.
+    ``skip``: samples of the simulation dropped before the record starts. With
+    0 the record holds the loop's start-up from rest (the valve's start state
+    is then the identification's own); a historian window starts mid-cycle
+    with the valve in a state the record does not show (``--skip 300``).
     """
     from engine.simulate import PI, DiscreteProcess, fopdt, simulate_loop, thesis_process
     from engine.valves import Choudhury, Kano
@@ -145,7 +150,8 @@ def j_sweep(n: int = 5000, with_check: bool = True) -> None:
     valves = [("choudhury", Choudhury), ("kano", Kano)]
     SJ = ((4.0, 2.0), (6.0, 4.0), (8.0, 8.0), (10.0, 5.0), (5.0, 3.0))
     rng = np.random.default_rng(12345)
-    print(f"\nJ sweep: {n}-sample constant-setpoint loops (limit cycle only), S0 = S x U(0.9, 1.1)")
+    print(f"\nJ sweep: {n}-sample constant-setpoint loops (limit cycle only), S0 = S x U(0.9, 1.1), "
+          + (f"first {skip} samples dropped (a mid-record window)" if skip else "from the start-up"))
     print(f"  {'process':22s} {'valve':9s} {'noise':>6s} {'S':>3s} {'J':>3s} {'seed':>4s} {'S0':>5s} "
           f"{'opstd':>5s} {'J id':>6s} {'err':>5s} {'J mc':>6s} {'err':>5s}")
     e_id, e_mc, t_id = [], [], []
@@ -155,7 +161,10 @@ def j_sweep(n: int = 5000, with_check: bool = True) -> None:
                 for S, J in SJ:
                     for seed in (1, 2):
                         f0 = float(rng.uniform(0.9, 1.1))
-                        sim = simulate_loop(proc, pi, V(S, J), n, sp=1.0, noise_var=noise, rng=seed)
+                        sim = simulate_loop(proc, pi, V(S, J), n + skip, sp=1.0, noise_var=noise, rng=seed)
+                        if skip:
+                            sim = dataclasses.replace(sim, **{k: getattr(sim, k)[skip:] for k in
+                                                              ("t", "sp", "pv", "op", "mv")})
                         fit, _, c = _timed(identify_hammerstein, sim.op, sim.pv, 1.0, S0=f0 * S)
                         t_id.append(c)
                         e = (fit.J - J) / J
@@ -224,7 +233,8 @@ if __name__ == "__main__":
     if "--s-sweep" in sys.argv:
         s_sweep()
     elif "--j-sweep" in sys.argv:
-        j_sweep(with_check="--no-check" not in sys.argv)
+        skip = int(sys.argv[sys.argv.index("--skip") + 1]) if "--skip" in sys.argv else 0
+        j_sweep(with_check="--no-check" not in sys.argv, skip=skip)
     else:
         isdb()
         speed()
