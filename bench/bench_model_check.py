@@ -11,7 +11,9 @@ of the truth for J >= 1).
 Run: ``.venv/bin/python bench/bench_model_check.py``; ``--s-sweep`` for the
 reported S against the ellipse/cluster S (:func:`s_sweep`); with ``--j-sweep`` (add
 ``--no-check`` to skip the model check) only the blind J set of constant-setpoint,
-limit-cycle-only loops (:func:`j_sweep`, 160 cases).
+limit-cycle-only loops (:func:`j_sweep`, 160 cases); ``--held-out`` for the
+hidden-cause cases of tests/engine/test_model_check.py on seeds the tests do not
+use (:func:`held_out`).
 """
 
 from __future__ import annotations
@@ -229,8 +231,48 @@ def s_sweep(n: int = 4000) -> None:
               f"within 20 %: {sum(x <= 20 for x in eq)} -> {sum(x <= 20 for x in er)}")
 
 
+def held_out(offsets: tuple[int, ...] = (100, 200)) -> None:
+    """The seven hidden causes and the clean loops of the model-check tests, other seeds.
+
+    Every case of ``tests.engine.test_model_check.HIDDEN`` (one effect hidden in
+    a simulated loop without MV) and ``CLEAN`` (nothing hidden) rerun with its
+    seed shifted by each offset: the hidden cause must be the top finding with
+    gain > 0.05, a clean loop must give no finding. Prints the misses and the
+    tally per cause.
+    """
+    from tests.engine.test_model_check import CLEAN, HIDDEN, _loop
+
+    hits: dict[str, list[bool]] = {}
+    print(f"\nheld-out seeds (+{', +'.join(map(str, offsets))}) of the model-check test cases")
+    for cause, kw in HIDDEN:
+        for off in offsets:
+            k = dict(kw)
+            k["seed"] = k.get("seed", 0) + off
+            S_given = k.pop("S_given", k.get("S", 4.0))
+            mc = check_model(_loop(**k), S_given)
+            top = mc.findings[0] if mc.findings else None
+            ok = top is not None and top.cause == cause and top.gain > 0.05
+            hits.setdefault(cause, []).append(ok)
+            if not ok:
+                print(f"  miss {cause:22s} {k} baseline {mc.baseline.nrmse:.3f} found "
+                      f"{[(f.cause, round(f.gain, 3)) for f in mc.findings]}")
+    clean = []
+    for kw in CLEAN:
+        for off in offsets:
+            k = dict(kw)
+            k["seed"] = k.get("seed", 0) + off
+            mc = check_model(_loop(**k), k.get("S", 4.0))
+            clean.append(not mc.findings)
+            if mc.findings:
+                print(f"  clean loop with a finding {k}: {[(f.cause, round(f.gain, 3)) for f in mc.findings]}")
+    print("  top finding right: " + ", ".join(f"{c} {sum(v)}/{len(v)}" for c, v in hits.items())
+          + f"; clean loops without a finding {sum(clean)}/{len(clean)}")
+
+
 if __name__ == "__main__":
-    if "--s-sweep" in sys.argv:
+    if "--held-out" in sys.argv:
+        held_out()
+    elif "--s-sweep" in sys.argv:
         s_sweep()
     elif "--j-sweep" in sys.argv:
         skip = int(sys.argv[sys.argv.index("--skip") + 1]) if "--skip" in sys.argv else 0
