@@ -824,7 +824,8 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
         Largest dead time searched, in (decimated) samples (default: a third
         of the dominant period, 3..40).
     refine : bool
-        Run the bounded Nelder-Mead refinement of (S, J, tau) after the grid.
+        Zoom the (S, J) grid twice around the best candidate (a finer grid each
+        time, the linear part refitted) after the global grid.
 
     Returns
     -------
@@ -837,12 +838,15 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
     output-error model ``pv[t] = K F_a(v)[t - d] + c``, F_a the unit-gain lag with
     pole a = exp(-ts/tau). Given (a, d) the prediction is linear in (K, c), so
     every candidate gets its own least-squares K and c in one compiled pass
-    across candidates; the pole and dead time are first chosen with the prior
-    valve, searched again around the best candidate, and finally (S, J, tau)
-    are polished by bounded Nelder-Mead. With a prior band a second route
-    searches S (within +-``S_SPAN`` of the prior) and J jointly with the
-    linear part fixed, refits it, and wins where its least squares per
-    sample is lower. A second numerator tap (ARX order nb = 2) is kept when
+    across candidates; the pole and dead time are chosen per candidate from a
+    coarse bank, then searched again around the best candidate while the
+    (S, J) grid is zoomed twice (the cost surface is rough: a band a few per
+    cent off moves the valve at other samples, which defeats simplex search).
+    With a prior band a second route searches S (within +-``S_SPAN`` of the
+    prior) and J jointly with the linear part fixed, from the best of four
+    linear parts (those of the J = 0 valve, of the first route's valve, of a
+    half-band jump, and of OP itself), refits it, and wins where its least
+    squares per sample is lower. A second numerator tap (ARX order nb = 2) is kept when
     it lowers BIC. The cost surface of the grid is returned
     for plotting (Choudhury et al. 2008, Fig. 8).
 
