@@ -360,26 +360,17 @@ def _gram_one(u, y, d, nb, lo, hi, stride, G, b):
         m += 1.0
         sy += yt
         syy += yt * yt
-    if nb == 1:
-        G[0, 0] = s00
-        G[0, 1] = s0
-        G[1, 0] = s0
-        G[1, 1] = m
-        b[0] = sy0
-        b[1] = sy
-    else:
-        G[0, 0] = s00
-        G[0, 1] = s01
-        G[1, 0] = s01
+    c = nb  # the constant's column, after the taps
+    G[0, 0] = s00
+    G[0, c] = G[c, 0] = s0
+    G[c, c] = m
+    b[0] = sy0
+    b[c] = sy
+    if nb == 2:
+        G[0, 1] = G[1, 0] = s01
         G[1, 1] = s11
-        G[0, 2] = s0
-        G[2, 0] = s0
-        G[1, 2] = s1
-        G[2, 1] = s1
-        G[2, 2] = m
-        b[0] = sy0
+        G[1, 2] = G[2, 1] = s1
         b[1] = sy1
-        b[2] = sy
     return syy
 
 
@@ -983,22 +974,24 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
         # valve at other samples), so S is searched jointly with J, on a
         # band of +-S_SPAN around the prior, coarse then fine.
         lin_c, J_c, S_c, lin_r = None, 0.0, S_ref, lin_0
+        # the coarse joint grid and its valve paths are the same in both rounds
+        Sc, Jc = np.meshgrid(S_ref * (1.0 + S_SPAN * np.linspace(-1.0, 1.0, 9)),
+                             S_ref * np.linspace(0.0, J_max_ratio, 16), indexing="ij")
+        Sc, Jc = Sc.ravel(), Jc.ravel()
+        Vc = _valve_paths(opq, Sc, Jc, np.zeros(Sc.size), float(n - 1), 0)
         for k in range(2):
             if k and lin_r.d == lin_0.d and abs(np.log(lin_r.a / lin_0.a)) < 0.1:
                 break  # the linear part did not move: the J grid would not either
-            Sg, Jg = np.meshgrid(S_ref * (1.0 + S_SPAN * np.linspace(-1.0, 1.0, 9)),
-                                 S_ref * np.linspace(0.0, J_max_ratio, 16), indexing="ij")
-            Vg = _valve_paths(opq, Sg.ravel(), Jg.ravel(), np.zeros(Sg.size), float(n - 1), 0)
-            r = _candidate_rss(opq, pvq, Sg.ravel(), Jg.ravel(), lin_r.a, lin_r.d, lo_0, V=Vg)
+            r = _candidate_rss(opq, pvq, Sc, Jc, lin_r.a, lin_r.d, lo_0, V=Vc)
             if k == 0:
                 # the J = 0 linear part is biased by the missing jump; the
                 # first route's (fitted with its J) is the other start
                 for lin_s in (lin_a, lin_h, lin_l):
-                    r_s = _candidate_rss(opq, pvq, Sg.ravel(), Jg.ravel(), lin_s.a, lin_s.d, lo_0, V=Vg)
+                    r_s = _candidate_rss(opq, pvq, Sc, Jc, lin_s.a, lin_s.d, lo_0, V=Vc)
                     if r_s.min() < r.min():
                         r, lin_r = r_s, replace(lin_r, a=lin_s.a, d=lin_s.d)
             i_r = int(np.argmin(r))
-            S_r, J_r = float(Sg.ravel()[i_r]), float(Jg.ravel()[i_r])
+            S_r, J_r = float(Sc[i_r]), float(Jc[i_r])
             Sg, Jg = np.meshgrid(S_r + S_ref * S_SPAN / 8.0 * np.linspace(-1.0, 1.0, 5),
                                  np.maximum(J_r + 0.1 * S_ref * np.linspace(-0.8, 0.8, 9), 0.0),
                                  indexing="ij")
