@@ -115,8 +115,7 @@ class DiagnoseConfig:
         :func:`diagnose`). Measured on 60 simulated slow FOPDT and
         second-order loops: median |S error| 24 % (ellipse/cluster) -> 14 %,
         within 20 % on 38 instead of 5; on the 10 thesis Table 4.5/4.6 cases
-        median 4 % -> 0.2 %, but the two noise-free limit cycles S1J1 and S8J8
-        read +22 % (their cost surface is a needle the grid misses).
+        median 4 % -> 0.2 %, every case within 1 %.
     model_check : bool
         Run the model check (Hammerstein fit, J, causes of misfit).
     compensation : bool
