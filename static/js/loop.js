@@ -4,6 +4,9 @@ import { api, download } from "./api.js";
 import { el, fmt, initSession, say, severityOf, verdictBadge, word } from "./common.js";
 import * as P from "./plots.js";
 
+// Every plot of the page: each says "not available" when the loop or its report is missing.
+const PLOT_IDS = ["trend-plot", "phase-plot", "bic-plot", "yam-plot", "mc-plot", "mc-spectrum", "mc-residual", "mc-phase", "hist-plot"];
+
 const CONFIG = { displaylogo: false, responsive: true, modeBarButtonsToRemove: ["lasso2d", "select2d"] };
 const MAX_POINTS = 2000;
 const loop = decodeURIComponent(window.location.pathname.replace(/^\/loops\//, "").replace(/\/$/, ""));
@@ -342,7 +345,7 @@ async function load() {
   }
   if (!row) {
     say(msg, `No loop named “${loop}”. Upload it on the triage page.`, "error");
-    for (const id of ["trend-plot", "phase-plot", "bic-plot", "yam-plot", "mc-plot", "mc-spectrum", "mc-residual", "mc-phase", "hist-plot"]) na(id, "not available");
+    for (const id of PLOT_IDS) na(id, "not available");
     document.body.dataset.ready = "1";
     return;
   }
@@ -356,7 +359,7 @@ async function load() {
     report = await api(base + "/report");
   } catch (err) {
     say(msg, err.status === 404 ? `No analysed loop named “${loop}”.` : `Could not load the report: ${err.message}`, "error");
-    for (const id of ["trend-plot", "phase-plot", "bic-plot", "yam-plot", "mc-plot", "mc-spectrum", "mc-residual", "mc-phase", "hist-plot"]) na(id, "not available");
+    for (const id of PLOT_IDS) na(id, "not available");
     return;
   }
   document.body.dataset.loop = loop;
