@@ -203,6 +203,8 @@ def report_from_diagnosis(d: LoopDiagnosis) -> dict:
                                  "d_minus": json_safe(_g(bl, "d_minus", -half if half is not None else None))},
             "knocker": {"a": json_safe(_g(kn, "a")), "tau": json_safe(_g(kn, "tau")), "hk": json_safe(_g(kn, "hk"))},
             "predicted": _predicted(comp),
+            # the loop model the prediction simulated, for the what-if route (engine.advise.LoopModel)
+            "loop_model": json_safe(lm.to_dict()) if (lm := _g(comp, "loop_model")) is not None else None,
         },
         "model_check": {"baseline": _model(_g(mc, "baseline")),
                         "findings": [_finding(f) for f in (_g(mc, "findings") or [])],

@@ -38,7 +38,7 @@ def parse_comp_params(items: list[str]) -> dict[str, float | str]:
 
 def run(args: argparse.Namespace) -> int:
     """Simulate and write t,sp,pv,op,mv (and u_valve with a compensator); exit 0, or 2 on bad flags."""
-    from engine.compensate import compensator_from_name
+    from engine.compensators import compensator_from_name
     from engine.errors import InputError
     from engine.simulate import PI, simulate_loop, thesis_process
     from engine.valves import model_from_name

@@ -4,7 +4,7 @@ Prints:
 - the compiled closed loop (thesis loop, PI, valve model) for 1000 (S, J) candidates x
   20,000 samples in one kernel call, on one core, per valve model;
 - the same with 1000 compensator rows (knocker grid) on one valve;
-- ``engine.compensate.advise`` per loop (all scenarios in one kernel call);
+- ``engine.advise.advise`` per loop (all scenarios in one kernel call);
 - the thesis chapter 5 figures: OP/PV variance without and with each compensator on
   S = 10, J = 7 and S = 12, J = 5 (thesis Table 5.1 style).
 
@@ -24,7 +24,8 @@ from types import SimpleNamespace  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from engine.compensate import AdaptiveInverse, BacklashInverse, Knocker, advise  # noqa: E402
+from engine.advise import advise  # noqa: E402
+from engine.compensators import AdaptiveInverse, BacklashInverse, Knocker  # noqa: E402
 from engine.simulate import PI, simulate_batch, simulate_loop, thesis_process  # noqa: E402
 from engine.valves import Choudhury, Kano  # noqa: E402
 

@@ -57,7 +57,8 @@ AdaptiveInverse      -- NLMS / RLS adaptive inverse (thesis 5.4)
 identify_controller  -- PI tuning from data by least squares on the velocity form
 stability_check      -- mismatch analysis of the inverse (thesis 5.6)
 advise               -- suggested settings and predicted effect of every compensator
-whatif               -- simulated series without and with one compensator
+LoopModel            -- the loop model advise simulated (stored with the report for what-if)
+whatif               -- a loop model's series without and with one compensator
 """
 
 import importlib as _importlib
@@ -69,9 +70,9 @@ import types as _pytypes
 _WHERE = {
     "run_bench": "bench_tests",
     "bicoherence_test": "bicoherence",
-    "AdaptiveInverse": "compensate", "BacklashInverse": "compensate", "Knocker": "compensate",
-    "advise": "compensate", "identify_controller": "compensate",
-    "stability_check": "compensate", "whatif": "compensate",
+    "AdaptiveInverse": "compensators", "BacklashInverse": "compensators", "Knocker": "compensators",
+    "advise": "advise", "identify_controller": "advise", "LoopModel": "advise",
+    "stability_check": "advise", "whatif": "advise",
     "diagnose": "diagnose",
     "area_ratio": "discriminators", "curve_fit_index": "discriminators",
     "horch_xcorr": "discriminators",
@@ -138,5 +139,5 @@ __all__ = [
     "identify_hammerstein", "check_model",
     # compensation
     "BacklashInverse", "Knocker", "AdaptiveInverse", "identify_controller", "stability_check",
-    "advise", "whatif",
+    "advise", "LoopModel", "whatif",
 ]

@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from engine import discriminators as disc
+from engine.advise import advise
 from engine.bicoherence import bicoherence_test
-from engine.compensate import advise
 from engine.errors import EngineError, InputError
 from engine.identify import identify_hammerstein
 from engine.model_check import check_model

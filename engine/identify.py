@@ -48,8 +48,8 @@ from scipy import optimize
 from scipy.signal import lfilter, lfiltic
 
 from engine import valves as _valves
+from engine._jit import cache_depends_on as _cache_depends_on
 from engine.errors import InputError, InsufficientData
-from engine.simulate import _cache_depends_on
 from engine.valves import KERNEL_CHOUDHURY
 
 __all__ = ["HammersteinFit", "identify_hammerstein"]

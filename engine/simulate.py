@@ -1,7 +1,7 @@
 """Closed-loop simulation: process, PI(D) controller, compensator, sticky valve.
 
 The loop of thesis section 4.3 (Fig. 4.4): a setpoint, a PI controller in
-velocity form, an optional compensator (engine.compensate), a valve model
+velocity form, an optional compensator (engine.compensators), a valve model
 (engine.valves), an installed valve characteristic, a discrete process with
 dead time, additive load disturbances and measurement noise.
 
@@ -26,19 +26,29 @@ simulate_batch    -- k candidate rows in one kernel call -> BatchSimulation (sum
 
 from __future__ import annotations
 
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numba
 import numpy as np
+import numpy.typing as npt
 from scipy import signal as _signal
 
-from engine import compensate as _compensate
+from engine import compensators as _compensators
 from engine import valves as _valves
-from engine.compensate import N_COMP_PARAMS, N_COMP_STATE, comp_init, comp_observe, comp_step
+from engine._jit import cache_depends_on
+from engine.compensators import (
+    N_COMP_PARAMS,
+    N_COMP_STATE,
+    Compensator,
+    comp_init,
+    comp_observe,
+    comp_step,
+)
 from engine.errors import InputError
 from engine.types import Loop
+from engine.valves import ValveModel
 
 __all__ = [
     "DiscreteProcess",
@@ -135,7 +145,7 @@ class DiscreteProcess:
         """True when A(1) = 0 (a pole at z = 1)."""
         return abs(float(np.sum(self.den))) < 1e-12
 
-    def response(self, u: object) -> np.ndarray:
+    def response(self, u: npt.ArrayLike) -> np.ndarray:
         """Open-loop output for input deviations ``u`` (zero initial state).
 
         Parameters
@@ -487,25 +497,8 @@ def _closed_loop(num, den, delay, ctrl, op_lo, op_hi, vkid, vpar, nvs, cpar, sp,
         stats[r, 9] = nsat / m
 
 
-def _cache_depends_on(dispatcher: object, *modules: object) -> None:
-    """Key a cached kernel also on the files whose njit functions it inlines.
-
-    numba stamps a cache entry with the mtime and size of the kernel's own file
-    only, so an edit to engine/valves.py or engine/compensate.py would leave a
-    stale closed loop in ``__pycache__``; adding their stamps recompiles it.
-    """
-    try:
-        cache_file = dispatcher._cache._cache_file  # type: ignore[attr-defined]
-        stamps = [cache_file._source_stamp]
-        for m in modules:
-            st = os.stat(m.__file__)  # type: ignore[attr-defined]
-            stamps.append((st.st_mtime, st.st_size))
-        cache_file._source_stamp = tuple(stamps)
-    except (AttributeError, OSError, TypeError):  # pragma: no cover - numba internals moved
-        pass
-
-
-_cache_depends_on(_closed_loop, _valves, _compensate)
+# the closed loop inlines the valve and compensator kernels: key its cache on their files too
+cache_depends_on(_closed_loop, _valves, _compensators)
 
 
 # --------------------------------------------------------------------------- results
@@ -594,27 +587,44 @@ class BatchSimulation:
         """Number of rows."""
         return int(self.var_pv.shape[0])
 
+    def series(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The (k, n) series (pv, op, mv, u_valve) of a run with ``keep_series=True``."""
+        if self.pv is None or self.op is None or self.mv is None or self.u_valve is None:
+            raise InputError("this batch kept no series: simulate it with keep_series=True")
+        return self.pv, self.op, self.mv, self.u_valve
+
 
 # --------------------------------------------------------------------------- front ends
 
 
-def _comp_rows(compensators: object, ts: float) -> np.ndarray:
+class Disturbance(Protocol):
+    """A load disturbance at the process output (:class:`Sinusoid`, :class:`Step`, :class:`FilteredNoise`)."""
+
+    def series(self, t: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """The disturbance at times ``t`` (seconds)."""
+        ...
+
+
+#: What ``simulate_batch`` takes as compensators: one, a sequence (None = no compensation), or None.
+Compensators = Compensator | Sequence[Compensator | None] | None
+
+
+def _comp_rows(compensators: Compensators, ts: float) -> np.ndarray:
     if compensators is None:
         return np.zeros((1, N_COMP_PARAMS))
-    if hasattr(compensators, "packed_params"):
-        compensators = [compensators]
+    items = [compensators] if hasattr(compensators, "packed_params") else compensators
     rows = []
-    for c in compensators:  # type: ignore[union-attr]
+    for c in items:
         if c is None:
             rows.append(np.zeros((1, N_COMP_PARAMS)))
         elif hasattr(c, "packed_params"):
             rows.append(np.atleast_2d(np.asarray(c.packed_params(ts), dtype=float)))
         else:
-            raise InputError(f"compensator must be None or a compensator from engine.compensate, got {c!r}")
+            raise InputError(f"compensator must be None or a compensator from engine.compensators, got {c!r}")
     return np.ascontiguousarray(np.concatenate(rows, axis=0))
 
 
-def _valve_rows(valve: object) -> tuple[int, np.ndarray, int]:
+def _valve_rows(valve: ValveModel | None) -> tuple[int, np.ndarray, int]:
     if valve is None:
         valve = _valves.Linear()
     if not hasattr(valve, "packed_params") or not hasattr(valve, "kernel_id"):
@@ -631,7 +641,7 @@ def _ctrl_rows(controller: PI | Sequence[PI]) -> tuple[np.ndarray, float, float]
     return np.ascontiguousarray(np.stack([c._row() for c in ctrls])), lo, hi
 
 
-def _setpoint(sp: object, n: int, ts: float, pv0: float) -> np.ndarray:
+def _setpoint(sp: npt.ArrayLike | None, n: int, ts: float, pv0: float) -> np.ndarray:
     if sp is None:
         # a unit step early in the record sets the loop going; a stiction limit
         # cycle then sustains itself
@@ -652,9 +662,10 @@ def _characteristic(characteristic: str, rangeability: float) -> tuple[int, floa
     return CHARACTERISTICS.index(characteristic), float(rangeability)
 
 
-def simulate_batch(process: DiscreteProcess, controller: PI | Sequence[PI], valve: object, n: int, *,
-                   compensators: object = None, sp: object = None, noise_var: float | None = None,
-                   snr: float | None = None, disturbances: Sequence[object] = (),
+def simulate_batch(process: DiscreteProcess, controller: PI | Sequence[PI], valve: ValveModel | None, n: int, *,
+                   compensators: Compensators = None, sp: npt.ArrayLike | None = None,
+                   noise_var: float | None = None, snr: float | None = None,
+                   disturbances: Sequence[Disturbance] = (),
                    characteristic: str = "linear", rangeability: float = 50.0, pv0: float = 0.0,
                    skip: int | None = None, keep_series: bool = False,
                    rng: np.random.Generator | int | None = None) -> BatchSimulation:
@@ -672,7 +683,7 @@ def simulate_batch(process: DiscreteProcess, controller: PI | Sequence[PI], valv
     n : int
         Samples per run.
     compensators : compensator, sequence of compensators, or None
-        From engine.compensate; each contributes its rows (array-valued
+        From engine.compensators; each contributes its rows (array-valued
         settings give several). ``None`` entries are "no compensation".
     sp : float, array (n,) or None
         Setpoint; default: ``pv0``, stepping by +1 at t = 10 ts.
@@ -738,7 +749,7 @@ def simulate_batch(process: DiscreteProcess, controller: PI | Sequence[PI], valv
 
     def run(noise_sd: np.ndarray, store: bool, skip: int) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
         shape = (k, n) if store else (1, 1)
-        outs = tuple(np.zeros(shape) for _ in range(4))
+        outs = (np.zeros(shape), np.zeros(shape), np.zeros(shape), np.zeros(shape))
         stats = np.zeros((k, _NSTAT))
         _closed_loop(num, den, delay, ctrl, op_lo, op_hi, vkid, vpar, nvs, cpar, spa, load, z,
                      noise_sd, float(pv0), char_id, char_r, ts, skip, store, *outs, stats)
@@ -761,10 +772,10 @@ def simulate_batch(process: DiscreteProcess, controller: PI | Sequence[PI], valv
     return BatchSimulation(**cols, noise_var=np.broadcast_to(noise_sd**2, (k,)).copy(), skip=skip, **series)
 
 
-def simulate_loop(process: DiscreteProcess, controller: PI, valve: object, n: int, *, sp: object = None,
-                  noise_var: float | None = None, snr: float | None = None,
-                  disturbances: Sequence[object] = (), characteristic: str = "linear",
-                  rangeability: float = 50.0, compensator: object = None, pv0: float = 0.0,
+def simulate_loop(process: DiscreteProcess, controller: PI, valve: ValveModel | None, n: int, *,
+                  sp: npt.ArrayLike | None = None, noise_var: float | None = None, snr: float | None = None,
+                  disturbances: Sequence[Disturbance] = (), characteristic: str = "linear",
+                  rangeability: float = 50.0, compensator: Compensator | None = None, pv0: float = 0.0,
                   rng: np.random.Generator | int | None = None) -> SimulatedLoop:
     """Simulate one closed loop and return its series.
 
@@ -792,7 +803,8 @@ def simulate_loop(process: DiscreteProcess, controller: PI, valve: object, n: in
                          "(use simulate_batch)")
     ts = process.ts
     sp_arr = _setpoint(sp, n, ts, pv0)
-    return SimulatedLoop(t=ts * np.arange(n), sp=sp_arr, pv=res.pv[0], op=res.op[0], mv=res.mv[0],
-                         u_valve=res.u_valve[0] if compensator is not None else None, ts=ts,
+    pv, op, mv, u = res.series()
+    return SimulatedLoop(t=ts * np.arange(n), sp=sp_arr, pv=pv[0], op=op[0], mv=mv[0],
+                         u_valve=u[0] if compensator is not None else None, ts=ts,
                          noise_var=float(res.noise_var[0]))
 

@@ -31,6 +31,7 @@ from typing import ClassVar
 
 import numba
 import numpy as np
+import numpy.typing as npt
 
 from engine.errors import InputError
 
@@ -497,7 +498,7 @@ def _response_kernel(kid, params, op, mv0):
 # ---------------------------------------------------------------------------
 
 
-def _param(name: str, value: object, *, nonneg: bool = True) -> float | np.ndarray:
+def _param(name: str, value: npt.ArrayLike, *, nonneg: bool = True) -> float | np.ndarray:
     a = np.asarray(value, dtype=float)
     if a.ndim > 1:
         raise InputError(f"{name} must be a number or a 1-D array of candidates, got shape {a.shape}")
@@ -567,7 +568,7 @@ class ValveModel:
             )
             raise InputError(f"{type(self).__name__} candidate arrays must have one length, got {names}")
 
-    def response(self, op: object, mv0: object = None) -> np.ndarray:
+    def response(self, op: npt.ArrayLike, mv0: npt.ArrayLike | None = None) -> np.ndarray:
         """Valve position from controller output.
 
         Parameters
@@ -935,7 +936,10 @@ class Karnopp(ValveModel):
         return 100.0 * (self.Fs - self.Fc) / self.force_span
 
     @classmethod
-    def from_SJ(cls, S: object, J: object, **kwargs: object) -> Karnopp:
+    def from_SJ(cls, S: npt.ArrayLike, J: npt.ArrayLike, *, M: float | np.ndarray = _TABLE_3_1["M"],
+                Fv: float | np.ndarray = _TABLE_3_1["Fv"], k: float | np.ndarray = _TABLE_3_1["k"],
+                A: float = _TABLE_3_1["A"], p_span: float = _TABLE_3_1["p_span"], ts: float = 1.0,
+                substeps: int = 20, v_stick: float = 1e-5) -> Karnopp:
         """Physical valve whose friction gives dead band + stick band S and slip jump J (%).
 
         ``Fs = (S + J) / 200 * A p_span`` and ``Fc = (S - J) / 200 * A p_span``; the
@@ -945,16 +949,14 @@ class Karnopp(ValveModel):
         J_ = np.asarray(_param("J", J))
         if np.any(J_ > S_ + 1e-12):
             raise InputError(f"karnopp needs J <= S (Fc >= 0), got S={S!r}, J={J!r}")
-        A = float(kwargs.get("A", _TABLE_3_1["A"]))  # type: ignore[arg-type]
-        p_span = float(kwargs.get("p_span", _TABLE_3_1["p_span"]))  # type: ignore[arg-type]
-        span = A * p_span
+        span = float(A) * float(p_span)
         Fs = (S_ + J_) / 200.0 * span
         Fc = np.maximum((S_ - J_) / 200.0 * span, 0.0)
-        return cls(Fs=Fs if Fs.ndim else float(Fs), Fc=Fc if Fc.ndim else float(Fc),
-                   **kwargs)  # type: ignore[arg-type]
+        return cls(M=M, Fs=Fs if Fs.ndim else float(Fs), Fc=Fc if Fc.ndim else float(Fc), Fv=Fv, k=k,
+                   A=A, p_span=p_span, ts=ts, substeps=substeps, v_stick=v_stick)
 
 
-def model_from_name(name: str, S: object, J: object) -> ValveModel:
+def model_from_name(name: str, S: npt.ArrayLike, J: npt.ArrayLike) -> ValveModel:
     """Build a stiction model from dead band + stick band ``S`` and slip jump ``J`` (%).
 
     Parameters

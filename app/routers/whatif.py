@@ -1,19 +1,19 @@
 """What-if (issue 5 item 5): the loop model simulated without and with a compensator.
 
 ``POST /api/v1/loops/{loop}/whatif`` takes ``{compensator, settings?, n?}`` and
-answers the simulated series of the identified loop model without and with
-that compensator, plus their variances and IAE, for the dashboard.
+answers the simulated series of the loop model without and with that
+compensator, plus their variances and IAE, for the dashboard.
 
-The loop model is the stored data's identified Hammerstein model
-(engine.identify) with S and J from the latest report, the loop's PI tuning
-identified from its data, and its noise level (engine.compensate.whatif).
+The loop model is the one the latest report's compensation advice simulated,
+stored with the report (``compensation.loop_model``, engine.advise.LoopModel):
+its identified process and PI tuning, S, J and noise level. Nothing is
+identified here, so the run without compensation is the report's
+``compensation.predicted.none`` (same length, same seed).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import threading
-from collections import OrderedDict
 from typing import Annotated, Any, Literal
 
 import numpy as np
@@ -22,37 +22,12 @@ from fastapi.concurrency import run_in_threadpool
 from pydantic import BaseModel, ConfigDict, Field
 
 from app.auth import Reader
-from app.routers import API_PREFIX, ERRORS, FilesDep, StoreDep
+from app.routers import API_PREFIX, ERRORS, StoreDep
 
 router = APIRouter(prefix=API_PREFIX, tags=["whatif"], responses=ERRORS)
 
 #: Points per series in the reply (the dashboard plots at most this many).
 MAX_POINTS = 2000
-
-#: Identified loop models by (loop, stored data version, S): an engineer tries
-#: several compensators and settings on one loop, and the Hammerstein fit (0.05 to
-#: 0.2 s) depends only on the data and S. New data is a new version, a new fit.
-FIT_CACHE_SIZE = 32
-_fits: OrderedDict[tuple[str, str, float], Any] = OrderedDict()
-_fits_lock = threading.Lock()
-
-
-def _loop_model(loop: Any, version: str, S: float) -> Any:
-    """The loop's identified Hammerstein model, from the cache when the data and S are the same."""
-    from engine.identify import identify_hammerstein
-
-    key = (str(loop.name), str(version), float(S))
-    with _fits_lock:
-        fit = _fits.get(key)
-        if fit is not None:
-            _fits.move_to_end(key)
-            return fit
-    fit = identify_hammerstein(loop.op, loop.pv, loop.ts, S0=S)
-    with _fits_lock:
-        _fits[key] = fit
-        while len(_fits) > FIT_CACHE_SIZE:
-            _fits.popitem(last=False)
-    return fit
 
 
 class WhatIfRequest(BaseModel):
@@ -109,13 +84,14 @@ def _floats(x: np.ndarray, step: int) -> list[float]:
     return [float(v) for v in np.asarray(x)[::step]]
 
 
-def _simulate(loop: Any, version: str, S: float, J: float | None, req: WhatIfRequest) -> dict[str, Any]:
-    """Identify the loop model (or take it from the cache) and simulate both runs (in a worker thread)."""
-    from engine.compensate import compensator_from_name, whatif
+def _simulate(model: Any, req: WhatIfRequest) -> dict[str, Any]:
+    """Simulate the loop model (an engine.advise.LoopModel) without and with the compensator
+    (in a worker thread)."""
+    from engine.advise import whatif
+    from engine.compensators import compensator_from_name
 
-    comp = compensator_from_name(req.compensator, ts=loop.ts, S=S, **(req.settings or {}))
-    fit = _loop_model(loop, version, S)
-    res = whatif(loop, fit, comp, S=S, J=J if J is not None else getattr(fit, "J", None), n=req.n)
+    comp = compensator_from_name(req.compensator, ts=model.ts, S=model.S, **(req.settings or {}))
+    res = whatif(model, comp, n=req.n)
     step = max(1, -(-res.t.size // MAX_POINTS))
     runs = {}
     for key, sim in (("without", res.without), ("with", res.with_)):
@@ -123,7 +99,7 @@ def _simulate(loop: Any, version: str, S: float, J: float | None, req: WhatIfReq
                         u_valve=None if sim.u_valve is None else _floats(sim.u_valve, step))
     settings = dataclasses.asdict(comp) if comp is not None else {}
     settings = {k: (float(v) if isinstance(v, int | float | np.floating) else v) for k, v in settings.items()}
-    return {"compensator": req.compensator, "settings": settings, "S": res.S, "J": res.J, "ts": float(loop.ts),
+    return {"compensator": req.compensator, "settings": settings, "S": res.S, "J": res.J, "ts": model.ts,
             "n": int(res.t.size), "t": _floats(res.t, step), "sp": _floats(res.sp, step), **runs,
             "predicted": {"none": Performance(**res.predicted["none"].as_dict()),
                           "with": Performance(**res.predicted["with"].as_dict())},
@@ -133,26 +109,36 @@ def _simulate(loop: Any, version: str, S: float, J: float | None, req: WhatIfReq
 @router.post("/loops/{loop}/whatif", response_model=WhatIfReply, response_model_by_alias=True,
              summary="Simulate the loop model without and with a compensator",
              responses={404: {"description": "no such loop"},
-                        409: {"description": "the loop has no analysis with a stiction estimate yet"},
-                        422: {"description": "unusable settings or data"}})
-async def post_whatif(loop: str, store: StoreDep, files: FilesDep, _who: Reader,
+                        409: {"description": "the loop's report has no stiction estimate or no stored "
+                                             "loop model yet (analyse it again)"},
+                        422: {"description": "unusable settings"}})
+async def post_whatif(loop: str, store: StoreDep, _who: Reader,
                       req: Annotated[WhatIfRequest, Body()]) -> WhatIfReply:
-    """What the compensator would do: the identified loop model (Hammerstein fit of the stored
-    data, S and J from the latest report, the PI tuning identified from the data) simulated
+    """What the compensator would do: the loop model the latest report simulated (its
+    identified process and PI tuning, S, J and noise, stored with the report) simulated
     without and with it, same noise, plus var PV/OP/MV and IAE of both runs."""
     rec = await run_in_threadpool(store.get_loop, loop)
     if rec is None:
         raise HTTPException(404, detail=f"no loop {loop!r}; upload it with POST /api/v1/datasets")
     got = await run_in_threadpool(store.report, loop)
-    quant = ((got or {}).get("report") or {}).get("quantification") or {}
-    S = quant.get("S")
+    report = (got or {}).get("report") or {}
+    S = (report.get("quantification") or {}).get("S")
     if S is None or not np.isfinite(S) or S <= 0:
         raise HTTPException(409, detail=f"loop {loop!r} has no stiction estimate S > 0 yet "
                                         "(analyse it first; a loop without stiction has nothing to compensate)")
-    J = quant.get("J")
-    data = await run_in_threadpool(files.loop, rec)
+    stored = (report.get("compensation") or {}).get("loop_model")
+    if not isinstance(stored, dict):
+        raise HTTPException(409, detail=f"loop {loop!r}: its report stores no loop model (analysed before "
+                                        "reports kept one, or the compensation advice did not run); re-analyse "
+                                        "the loop (upload its data again with POST /api/v1/datasets)")
+    from engine.advise import LoopModel
+
     try:
-        out = await run_in_threadpool(_simulate, data, rec.version, float(S), None if J is None else float(J), req)
-    except ValueError as exc:  # engine.errors.InputError: unusable settings or data
+        model = LoopModel.from_dict(stored)
+    except ValueError as exc:  # engine.errors.InputError: a stored model this version cannot read
+        raise HTTPException(409, detail=f"loop {loop!r}: {exc}") from None
+    try:
+        out = await run_in_threadpool(_simulate, model, req)
+    except ValueError as exc:  # engine.errors.InputError: unusable settings
         raise HTTPException(422, detail=f"what-if for loop {loop!r}: {exc}") from None
     return WhatIfReply(loop=loop, **out)

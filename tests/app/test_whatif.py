@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pathlib
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -11,15 +12,28 @@ from tests.app.conftest import app_client, stiction_csv, wait_job
 
 
 def quick_report(loop):  # noqa: ANN001, ANN201 - the analyse hook of create_app
-    """A stand-in analysis that states the simulated valve's S and J (the engine is tested elsewhere)."""
+    """A stand-in analysis that states the simulated valve's S and J and the thesis process
+    (the engine's identification is tested elsewhere); the advice stores its loop model."""
     return {"report": _report(loop), "error": None, "elapsed_s": 0.0}
 
 
-def _report(loop):  # noqa: ANN001, ANN202
+def _report(loop, *, with_model: bool = True):  # noqa: ANN001, ANN202
+    from engine.advise import advise
+    from engine.simulate import thesis_process
+
+    adv = advise(loop, SimpleNamespace(S=10.0, J=7.0, process=thesis_process()))
+    comp = {"predicted": {k: p.as_dict() for k, p in adv.predicted.items()}}
+    if with_model:
+        comp["loop_model"] = adv.loop_model.to_dict()
     return {"loop": loop.name, "n": loop.n, "ts": loop.ts, "verdict": "stiction", "cause": "stiction",
             "data_quality": {"warnings": []}, "oscillation": {"detected": True, "period": 20.0},
             "quantification": {"S_ellipse": 10.0, "S_cluster": 10.0, "S": 10.0, "J": 7.0},
-            "compensation": {}, "model_check": {}}
+            "compensation": comp, "model_check": {}}
+
+
+def old_report(loop):  # noqa: ANN001, ANN201
+    """A report written before reports stored their loop model."""
+    return {"report": _report(loop, with_model=False), "error": None, "elapsed_s": 0.0}
 
 
 def no_stiction_report(loop):  # noqa: ANN001, ANN201
@@ -85,28 +99,54 @@ def test_whatif_needs_a_stiction_estimate(tmp_path: pathlib.Path, sqlite_url: st
         assert r.status_code == 409 and "no stiction estimate" in r.text
 
 
-def test_whatif_identifies_the_loop_model_once_per_data_version(tmp_path: pathlib.Path, sqlite_url: str,
+def test_whatif_needs_the_stored_loop_model(tmp_path: pathlib.Path, sqlite_url: str) -> None:
+    with app_client(tmp_path, sqlite_url, analyse=old_report) as c:
+        _upload(c, "FC204.csv", stiction_csv(5, n=1000, S=10.0, J=7.0))
+        r = c.post("/api/v1/loops/FC204/whatif", json={"compensator": "backlash_inverse"})
+        assert r.status_code == 409 and "re-analyse the loop" in r.text
+
+
+def test_whatif_simulates_the_stored_model_and_never_identifies(tmp_path: pathlib.Path, sqlite_url: str,
                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
-    import engine.identify
-    from app.routers import whatif
+    import importlib
 
-    calls = []
-    real = engine.identify.identify_hammerstein
+    def no_identification(*a, **k):  # noqa: ANN002, ANN003, ANN202
+        raise AssertionError("the what-if route identified the loop")
 
-    def counting(*a, **k):  # noqa: ANN002, ANN003, ANN202
-        calls.append(1)
-        return real(*a, **k)
-
-    monkeypatch.setattr(engine.identify, "identify_hammerstein", counting)
-    monkeypatch.setattr(whatif, "_fits", type(whatif._fits)())
     with app_client(tmp_path, sqlite_url, analyse=quick_report) as c:
         _upload(c, "FC203.csv", stiction_csv(5, n=1500, S=10.0, J=7.0))
         url = "/api/v1/loops/FC203/whatif"
-        first = c.post(url, json={"compensator": "backlash_inverse", "n": 1000})
-        again = c.post(url, json={"compensator": "knocker", "n": 1000})
-        assert first.status_code == again.status_code == 200
+        stored = c.get("/api/v1/loops/FC203/report").json()["compensation"]
+        advise_module = importlib.import_module("engine.advise")  # engine.advise is also the function
+        for module, name in ((importlib.import_module("engine.identify"), "identify_hammerstein"),
+                             (advise_module, "identify_hammerstein"), (advise_module, "identify_controller")):
+            monkeypatch.setattr(module, name, no_identification)
+        first = c.post(url, json={"compensator": "backlash_inverse"})
+        again = c.post(url, json={"compensator": "none"})
+        assert first.status_code == again.status_code == 200, first.text
         assert first.json()["without"] == again.json()["without"]  # the same loop model
-        assert len(calls) == 1
-        _upload(c, "FC203.csv", stiction_csv(6, n=1600, S=10.0, J=7.0))  # new data: a new model
-        assert c.post(url, json={"compensator": "knocker", "n": 1000}).status_code == 200
-        assert len(calls) == 2
+        # its full-length run without compensation is the report's predicted row
+        assert first.json()["n"] == stored["loop_model"]["n"]
+        assert again.json()["predicted"]["none"] == stored["predicted"]["none"]
+        assert first.json()["predicted"]["with"] == stored["predicted"]["backlash_inverse"]
+        monkeypatch.undo()
+        _upload(c, "FC203.csv", stiction_csv(6, n=1600, S=10.0, J=7.0))  # new data: a new report, a new model
+        new = c.post(url, json={"compensator": "none"})
+        assert new.status_code == 200 and new.json()["without"] != first.json()["without"]
+
+
+def test_whatif_repeats_the_real_reports_prediction(tmp_path: pathlib.Path, sqlite_url: str) -> None:
+    # the real analysis (diagnose, identification, advice) stores the model it simulated;
+    # the what-if's run without compensation, same seed and length, is the report's row
+    with app_client(tmp_path, sqlite_url) as c:
+        _upload(c, "FC205.csv", stiction_csv(3, n=3000, S=10.0, J=7.0))
+        rep = c.get("/api/v1/loops/FC205/report").json()
+        assert rep["verdict"] == "stiction", rep["reason"]
+        comp = rep["compensation"]
+        model = comp["loop_model"]
+        assert model["process_source"] in ("fit", "identified") and model["controller_source"] == "identified"
+        r = c.post("/api/v1/loops/FC205/whatif", json={"compensator": "knocker", "settings": {"a": 2.0}})
+        assert r.status_code == 200, r.text
+        body = r.json()
+        assert body["n"] == model["n"] and (body["S"], body["J"]) == (model["S"], model["J"])
+        assert body["predicted"]["none"] == comp["predicted"]["none"]

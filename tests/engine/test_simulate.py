@@ -277,7 +277,7 @@ def test_invalid_inputs_raise_named_errors():
 @given(S=st.floats(0.0, 15.0), Jr=st.floats(0.0, 1.5), noise=st.floats(0.0, 0.5),
        comp=st.sampled_from(["none", "inverse", "knocker", "nlms", "rls"]), seed=st.integers(0, 99))
 def test_signals_stay_in_span_whatever_the_valve_and_compensator(S, Jr, noise, comp, seed):
-    from engine.compensate import AdaptiveInverse, BacklashInverse, Knocker
+    from engine.compensators import AdaptiveInverse, BacklashInverse, Knocker
 
     c = {"none": None, "inverse": BacklashInverse.from_S(S), "knocker": Knocker(3.0, 1.0, 3.0),
          "nlms": AdaptiveInverse(), "rls": AdaptiveInverse("rls")}[comp]

@@ -1,7 +1,9 @@
-"""Stiction compensation (issue 5): compensators, thesis chapter 5 results, advice."""
+"""Compensation advice (issue 5, issue 14): controller identification, advise, the loop model, what-if."""
 
 from __future__ import annotations
 
+import importlib
+import json
 from types import SimpleNamespace
 
 import numpy as np
@@ -9,16 +11,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from engine.compensate import (
-    AdaptiveInverse,
+from engine.advise import (
     AdviceConfig,
-    BacklashInverse,
-    Knocker,
+    LoopModel,
     advise,
-    compensator_from_name,
     identify_controller,
     stability_check,
+    whatif,
 )
+from engine.compensators import BacklashInverse, Knocker
 from engine.errors import InputError, InsufficientData
 from engine.simulate import (
     PI,
@@ -31,89 +32,6 @@ from engine.simulate import (
 from engine.valves import Kano, Linear
 
 THESIS_PI = PI(0.15, 1.0, 1.0)
-
-
-# ----------------------------------------------------------------------------- the compensators
-
-
-def test_backlash_inverse_is_eq_5_1():
-    S = 6.0
-    sim = simulate_loop(thesis_process(), THESIS_PI, Linear(), 600, noise_var=0.05, rng=2,
-                        compensator=BacklashInverse.from_S(S))
-    d = np.diff(sim.op)
-    u = sim.u_valve[1:]
-    op = sim.op[1:]
-    assert np.allclose(u[d > 0], op[d > 0] + S / 2)
-    assert np.allclose(u[d < 0], op[d < 0] - S / 2)
-    still = np.flatnonzero(d == 0)
-    assert np.allclose(u[still], sim.u_valve[still])
-
-
-def test_knocker_adds_pulses_in_the_direction_of_op():
-    a, ts = 3.0, 1.0
-    k = Knocker(a, tau=2 * ts, hk=5 * ts)
-    sim = simulate_loop(fopdt(2.0, 10.0, 2.0), PI(0.3, 10.0, ts), Linear(), 400,
-                        sp=setpoint_sequence(400, [(10, 5.0), (200, -5.0)]), compensator=k)
-    pulse = sim.u_valve - sim.op
-    t = np.arange(400)
-    on = (t % 5) < 2
-    assert np.all(pulse[~on] == 0)
-    starts = np.flatnonzero(t % 5 == 0)[1:]
-    sign = np.sign(sim.op[starts] - sim.op[starts - 5])
-    assert np.allclose(pulse[starts], a * sign)
-    assert np.allclose(pulse[starts + 1], a * sign)
-
-
-@pytest.mark.parametrize("algorithm", ["nlms", "rls"])
-def test_adaptive_inverse_learns_the_delayed_inverse_of_an_ideal_valve(algorithm):
-    # with an ideal valve mv = u, the delayed inverse trained on op(t - 1)
-    # converges to u(t) = op(t - 1) (Widrow & Walach's delayed scheme)
-    n = 3000
-    rng = np.random.default_rng(8)
-    steps = [(float(t), float(v)) for t, v in zip(range(10, n, 40), rng.uniform(-8, 8, n // 40), strict=False)]
-    sim = simulate_loop(fopdt(1.0, 8.0, 1.0), PI(0.6, 8.0, 1.0), Linear(), n, noise_var=0.5,
-                        sp=setpoint_sequence(n, steps), rng=4,
-                        compensator=AdaptiveInverse(algorithm, length=4, mu=0.1, delay=1))
-    late = slice(n // 2, None)
-    err = sim.u_valve[late] - np.roll(sim.op, 1)[late]
-    assert np.sqrt(np.mean(err**2)) < 0.05 * np.std(sim.op[late])
-
-
-def test_adaptive_inverse_without_delay_stays_the_identity():
-    n = 2000
-    sim = simulate_loop(fopdt(1.0, 8.0, 1.0), PI(0.3, 8.0, 1.0), Linear(), n, noise_var=0.5, rng=4,
-                        compensator=AdaptiveInverse(delay=0))
-    assert np.allclose(sim.u_valve, np.clip(sim.op, 0, 100), atol=1e-6)
-
-
-# ----------------------------------------------------------------------------- thesis chapter 5
-
-
-@pytest.mark.parametrize("S,J", [(10.0, 7.0), (12.0, 5.0)])
-def test_inverse_cuts_op_variance_and_beats_default_knocker(S, J, capsys):
-    # thesis 5.3 and 5.5 (Table 5.1, Fig. 5.11-5.17): the thesis loop with a
-    # two-parameter sticky valve; inverse d+- = +-S/2, knocker a = 2 %, tau = h, hk = 2h
-    res = simulate_batch(thesis_process(), THESIS_PI, Kano(S, J), 4000, noise_var=0.05, skip=1000, rng=1,
-                         compensators=[None, BacklashInverse.from_S(S), Knocker(2.0, 1.0, 2.0)])
-    none, inv, knock = 0, 1, 2
-    cut = res.var_op[none] / res.var_op[inv]
-    vs_knocker = res.var_op[knock] / res.var_op[inv]
-    with capsys.disabled():
-        print(f"\n  S={S:g} J={J:g}: var OP none {res.var_op[none]:.2f}, inverse {res.var_op[inv]:.2f} "
-              f"({cut:.1f}x less), default knocker {res.var_op[knock]:.2f} ({vs_knocker:.1f}x the inverse); "
-              f"var PV {res.var_pv[none]:.1f} / {res.var_pv[inv]:.1f} / {res.var_pv[knock]:.1f}")
-    assert cut > 5.0
-    assert vs_knocker > 3.0
-    # the PV gets better too, not worse
-    assert res.var_pv[inv] < res.var_pv[none]
-    assert res.frac_sat[inv] == 0
-
-
-def test_inverse_beats_default_knocker_on_pv_for_s12_j5():
-    res = simulate_batch(thesis_process(), THESIS_PI, Kano(12.0, 5.0), 4000, noise_var=0.05, skip=1000,
-                         rng=1, compensators=[BacklashInverse.from_S(12.0), Knocker(2.0, 1.0, 2.0)])
-    assert res.var_pv[0] < res.var_pv[1]
-    assert res.iae[0] < res.iae[1]
 
 
 # ----------------------------------------------------------------------------- controller identification
@@ -216,32 +134,7 @@ def test_stability_check_flags_an_aggressive_loop():
     assert stability_check(p, PI(0.15 * gm * 0.9, 1.0, 1.0), mismatch=0.01).stable
 
 
-# ----------------------------------------------------------------------------- construction and errors
-
-
-def test_compensator_from_name():
-    assert compensator_from_name("none") is None
-    assert compensator_from_name("backlash_inverse", S=8.0) == BacklashInverse(4.0, -4.0)
-    assert compensator_from_name("backlash_inverse", d_plus=3.0) == BacklashInverse(3.0, -3.0)
-    assert compensator_from_name("knocker", ts=2.0) == Knocker(2.0, 2.0, 4.0)
-    assert compensator_from_name("adaptive_inverse", mu=0.05, algorithm="rls").mu == 0.05
-    with pytest.raises(InputError, match="compensator must be one of"):
-        compensator_from_name("magic")
-    with pytest.raises(InputError, match="takes settings"):
-        compensator_from_name("knocker", d_plus=1.0)
-    with pytest.raises(InputError, match="needs d_plus"):
-        compensator_from_name("backlash_inverse")
-
-
-def test_invalid_settings_raise_named_errors():
-    with pytest.raises(InputError, match="d_plus"):
-        BacklashInverse(-1.0, -1.0)
-    with pytest.raises(InputError, match="hk must exceed tau"):
-        Knocker(2.0, 2.0, 2.0).packed_params(1.0)
-    with pytest.raises(InputError, match="algorithm"):
-        AdaptiveInverse("kalman")
-    with pytest.raises(InputError, match="length"):
-        AdaptiveInverse(length=20)
+def test_invalid_advice_raises_named_errors():
     sim = simulate_loop(thesis_process(), THESIS_PI, Kano(6.0, 4.0), 500, noise_var=0.05, rng=0)
     with pytest.raises(InputError, match="S > 0"):
         advise(sim.to_loop(), _fit(0.0, 0.0, thesis_process()), THESIS_PI)
@@ -258,3 +151,65 @@ def test_advise_identifies_the_process_when_the_fit_has_none():
     assert adv.process.gain == pytest.approx(1.5, rel=0.6)
     assert adv.S == 6.0 and np.isfinite(adv.J)
     assert adv.predicted["backlash_inverse"].var_op < adv.predicted["none"].var_op
+
+
+# ----------------------------------------------------------------------------- the loop model and what-if
+
+
+def _stored(model: LoopModel) -> LoopModel:
+    """The model as the report stores it: strict JSON (no NaN/inf) and back."""
+    return LoopModel.from_dict(json.loads(json.dumps(model.to_dict(), allow_nan=False)))
+
+
+@pytest.mark.parametrize("controller", [None, PI(0.15, float("inf"), 1.0)])
+def test_the_loop_model_survives_json(controller):
+    S, J = 10.0, 7.0
+    sim = simulate_loop(thesis_process(), THESIS_PI, Kano(S, J), 3000, noise_var=0.05, rng=3)
+    adv = advise(sim.to_loop(), _fit(S, J, thesis_process()), controller)
+    model = adv.loop_model
+    assert model.controller_source == ("identified" if controller is None else "supplied")
+    assert model.process_source == "fit" and model.process == thesis_process()
+    assert (model.S, model.J) == (S, J) and model.noise_var == adv.noise_var
+    assert _stored(model) == model
+    # a proportional-only tuning has no JSON number for Ti = inf: it is stored as null
+    if controller is not None:
+        assert model.to_dict()["controller"]["Ti"] is None and _stored(model).controller.Ti == float("inf")
+
+
+def test_whatif_resimulates_the_advised_model_without_identifying(monkeypatch):
+    S, J = 10.0, 7.0
+    sim = simulate_loop(thesis_process(), THESIS_PI, Kano(S, J), 3000, noise_var=0.05, rng=3)
+    adv = advise(sim.to_loop(), None, S=S, J=J)  # the process identified from the data
+    assert adv.loop_model.process_source == "identified"
+    stored = _stored(adv.loop_model)
+
+    def no_identification(*a, **k):  # noqa: ANN002, ANN003, ANN202
+        raise AssertionError("the what-if identified the loop again")
+
+    module = importlib.import_module("engine.advise")  # engine.advise is also the function's name
+    monkeypatch.setattr(module, "identify_hammerstein", no_identification)
+    monkeypatch.setattr(module, "identify_controller", no_identification)
+    w = whatif(stored, BacklashInverse.from_S(S))
+    # same model, length and seed: the run without compensation is the advice's row, to the bit
+    assert w.predicted["none"] == adv.predicted["none"]
+    assert w.predicted["with"] == adv.predicted["backlash_inverse"]
+    assert w.t.size == stored.n and (w.S, w.J) == (S, J)
+    assert w.without.u_valve is None and w.with_.u_valve is not None
+    # another seed is another noise realisation of the same model
+    other = whatif(stored, None, n=1000, seed=5)
+    assert other.t.size == 1000 and other.predicted["none"] == other.predicted["with"]
+    assert other.predicted["none"] != whatif(stored, None, n=1000).predicted["none"]
+
+
+def test_a_malformed_stored_loop_model_is_named():
+    S, J = 10.0, 7.0
+    sim = simulate_loop(thesis_process(), THESIS_PI, Kano(S, J), 3000, noise_var=0.05, rng=3)
+    d = advise(sim.to_loop(), _fit(S, J, thesis_process()), THESIS_PI).loop_model.to_dict()
+    with pytest.raises(InputError, match="'noise_var'"):
+        LoopModel.from_dict({k: v for k, v in d.items() if k != "noise_var"})
+    with pytest.raises(InputError, match="process or controller"):
+        LoopModel.from_dict({**d, "process": None})
+    with pytest.raises(InputError, match="'Kc' must be a number"):
+        LoopModel.from_dict({**d, "controller": {**d["controller"], "Kc": "fast"}})
+    with pytest.raises(InputError, match="n must be between"):
+        whatif(LoopModel.from_dict(d), None, n=5)
