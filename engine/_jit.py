@@ -43,10 +43,11 @@ def cache_depends_on(dispatcher: Dispatcher[Callable[..., Any]], *modules: Modul
         return
     stamps: list[object] = [stamp]
     for m in modules:
-        if m.__file__ is None:  # pragma: no cover - a module without a file has no stamp
+        path = getattr(m, "__file__", None)
+        if path is None:  # pragma: no cover - a module without a file has no stamp
             return
         try:
-            st = os.stat(m.__file__)
+            st = os.stat(path)
         except OSError:  # pragma: no cover - the source went away under us
             return
         stamps.append((st.st_mtime, st.st_size))

@@ -132,3 +132,29 @@ def test_invalid_settings_raise_named_errors():
         AdaptiveInverse("kalman")
     with pytest.raises(InputError, match="length"):
         AdaptiveInverse(length=20)
+
+
+# ----------------------------------------------------------------------------- the compiled cache
+
+
+def test_the_closed_loops_cache_is_keyed_on_the_kernels_it_inlines():
+    # numba stamps a cache entry with the kernel's own file only; an edit to the
+    # compensator or valve kernels must still recompile the closed loop
+    import os
+
+    import numba
+
+    from engine import compensators, simulate, valves
+    from engine._jit import cache_depends_on
+
+    stamp = simulate._closed_loop._cache._cache_file._source_stamp
+    for module in (valves, compensators):
+        st = os.stat(module.__file__)
+        assert (st.st_mtime, st.st_size) in stamp[1:]
+
+    @numba.njit
+    def uncached(x):
+        return x + 1
+
+    cache_depends_on(uncached, valves)  # no cache file to key: nothing to do, no error
+    assert uncached(1) == 2
