@@ -43,7 +43,7 @@ from evaluation.friction import (
     valve_step,
 )
 
-__all__ = ["RANGES_PATH", "Case", "ranges", "ranges_sha256", "generate", "family", "CLASSES",
+__all__ = ["RANGES_PATH", "Case", "ranges", "ranges_sha256", "generate", "family", "class_names",
            "closed_loop", "swinging_door", "deadband", "replay"]
 
 RANGES_PATH = pathlib.Path(__file__).with_name("ranges.json")
@@ -691,7 +691,8 @@ _GENERATORS = {"standard": _gen_standard, "level_p": _gen_level_p, "stuck": _gen
                "model_check": _gen_model_check}
 
 
-def CLASSES() -> list[str]:
+def class_names() -> list[str]:
+    """The classes of the frozen family, in file order."""
     return list(ranges()["classes"])
 
 

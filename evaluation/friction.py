@@ -18,7 +18,8 @@ in % of span:
   friction fd act on the accumulated force u_r + du; it slips when |u_r + du| >
   fs, moving by u_r + du - sign(.) fd and keeping the residual sign(.) fd. With
   fs = (S + J) / 2 and fd = (S - J) / 2 the band is S and the jump J; under a
-  ramp of OP it sticks and slips again every J of travel.
+  ramp of OP it sticks and slips again every J of travel (J > S, fd < 0: the
+  valve overshoots, as Kano's does).
 * A physical valve: Newton's law for the stem, M dv/dt = A P - k x - F_f (thesis
   eq. 3.1), with Karnopp's (1985) friction: within the zero-velocity band |v| <=
   dv the stem sticks while the net force |A P - k x| <= Fs, else friction is the
