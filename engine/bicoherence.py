@@ -25,6 +25,7 @@ from scipy import stats as _stats
 
 from engine.errors import InputError
 from engine.oscillation import prepare_series
+from engine.series import spectrum_peak
 
 __all__ = [
     "BicoherenceResult",
@@ -384,8 +385,9 @@ def bicoherence_test(
     if period is not None:
         f0d = q / period
     else:
-        pw = (np.abs(X[:, 2:top]) ** 2).mean(axis=0)
-        f0d = (2 + int(np.argmax(pw))) / nfft if pw.size else float("nan")
+        # the strongest averaged segment bin from bin 2 to top - 1
+        pw = (np.abs(X) ** 2).mean(axis=0)
+        f0d = spectrum_peak(np.arange(pw.size) / nfft, pw, (1.5 / nfft, (top - 0.5) / nfft))
     t3, _, _ = (
         harmonic_coupling(X, f0d, nfft) if np.isfinite(f0d) and 3 * f0d < 0.5 else (0.0, 0, 0)
     )

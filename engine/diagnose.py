@@ -26,6 +26,7 @@ from engine.model_check import check_model
 from engine.oscillation import detect_oscillation
 from engine.quality import assess_quality
 from engine.quantify import quantify
+from engine.series import fill_gaps
 from engine.stickslip import StickSlipConfig, StickSlipResult, find_stickslip
 from engine.types import Loop
 from engine.yamashita import yamashita
@@ -270,14 +271,7 @@ def _finite_view(loop: Loop) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nda
     """PV, OP, error and MV with gaps interpolated (the tests need contiguous data)."""
 
     def fill(a: np.ndarray | None) -> np.ndarray | None:
-        if a is None:
-            return None
-        a = np.asarray(a, dtype=float)
-        ok = np.isfinite(a)
-        if ok.all() or not ok.any():
-            return a
-        i = np.arange(a.size)
-        return np.interp(i, i[ok], a[ok])
+        return a if a is None or not np.isfinite(a).any() else fill_gaps(a)
 
     def finite(a: np.ndarray | None) -> np.ndarray | None:
         # inf is a broken sample, not a value: a gap like NaN

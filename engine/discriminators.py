@@ -30,6 +30,7 @@ import numba
 import numpy as np
 
 from engine.errors import InputError, InsufficientData
+from engine.series import fill_gaps
 
 __all__ = [
     "Discrimination",
@@ -97,11 +98,9 @@ def _clean(name: str, x: object, n_min: int = 50) -> np.ndarray:
     ok = np.isfinite(a)
     if ok.sum() < n_min:
         raise InsufficientData(f"{name} must have >= {n_min} finite samples, got {int(ok.sum())}")
-    if not ok.all():
-        # Gaps: linear interpolation keeps the cycle shapes; NaN runs are rare
-        # after ingest's checks and a few samples do not move these figures.
-        idx = np.arange(a.size)
-        a = np.interp(idx, idx[ok], a[ok])
+    # Gaps: linear interpolation keeps the cycle shapes; NaN runs are rare
+    # after ingest's checks and a few samples do not move these figures.
+    a = fill_gaps(a, name)
     return a - a.mean()
 
 
@@ -205,12 +204,6 @@ def half_cycles(x: np.ndarray, hysteresis: float) -> np.ndarray:
         Sample indices of the crossings, increasing.
     """
     return _crossings_hyst(np.ascontiguousarray(x, dtype=float), float(hysteresis))
-
-
-def _noise_sigma(x: np.ndarray) -> float:
-    """Robust noise std from first differences (MAD / 0.6745 / sqrt 2)."""
-    d = np.diff(x)
-    return float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2.0))
 
 
 def _smoothing_width(period_samples: float | None) -> int:

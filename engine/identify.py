@@ -14,8 +14,9 @@ Public
 identify_hammerstein -- S, J, FOPDT / small ARX process and dead time from OP and PV
 HammersteinFit       -- its result
 
-The module also holds the compiled kernels the model check builds on (valve
-paths, output-error filtering, decimation).
+The module also holds the compiled valve-path kernels the model check
+builds on (:func:`valve_burn_in`); the output-error fits of the linear part
+are engine.linear_fit's.
 
 The valve is engine.valves' Choudhury model, stepped sample by sample
 (:func:`_valve_paths` calls ``engine.valves.valve_step``): the project has one
@@ -44,15 +45,23 @@ from dataclasses import dataclass, replace
 
 import numba
 import numpy as np
-from scipy import optimize
-from scipy.signal import lfilter, lfiltic
 
 from engine import valves as _valves
 from engine.errors import InputError, InsufficientData
-from engine.simulate import _cache_depends_on
+from engine.linear_fit import (
+    batch_gain_rss,
+    decimation_factor,
+    fit_linear,
+    fit_process,
+    lowpass_bank,
+    simulate_process,
+    tau_grid,
+)
+from engine.series import dominant_period, fill_gaps
+from engine.simulate import DiscreteProcess, _cache_depends_on
 from engine.valves import KERNEL_CHOUDHURY
 
-__all__ = ["HammersteinFit", "identify_hammerstein"]
+__all__ = ["HammersteinFit", "IdentifyConfig", "identify_hammerstein"]
 
 #: Fewest finite samples for which an identification is attempted.
 MIN_IDENT_SAMPLES = 200
@@ -64,13 +73,44 @@ MIN_IDENT_SAMPLES = 200
 #: nonsense, far less).
 OPPOSITE_TAP_GAIN = 0.25
 
-#: ``opp`` that never keeps opposite-sign taps (the model check's baseline
-#: stays a FOPDT with one-sign taps).
-NO_OPPOSITE_TAPS = 1e300
-
 #: Half-width of the joint (S, J) search around the prior band, as a share of
 #: it (the second route of :func:`identify_hammerstein`).
 S_SPAN = 0.15
+
+
+@dataclass(frozen=True)
+class IdentifyConfig:
+    """Grid settings of :func:`identify_hammerstein`.
+
+    Attributes
+    ----------
+    prior_band : (float, float)
+        With a prior band S0 the global S grid spans ``prior_band * S0``
+        ((0.7, 1.4): narrowed from (0.5, 1.6) in e4a5f0c; the ellipse and
+        cluster priors of thesis 4.5 are within about 30 % of the true band on
+        the thesis and J-sweep loops, so the same n_S points resolve it finer).
+    blind_band : (float, float)
+        Without a prior the S grid spans ``blind_band`` times the OP range,
+        log-spaced ((0.02, 0.5): from a band at the resolution of a valve
+        positioner to one half of the travel, the largest a loop still cycles
+        through).
+    zoom_pole_power : float
+        The zoom stages try the poles ``a``, ``a**p`` and ``a**(1/p)`` around
+        the best linear part (0.85: a time constant 15 % either side, the
+        spacing of the 10-point pole grid on records of a few hundred samples
+        per tau).
+    """
+
+    prior_band: tuple[float, float] = (0.7, 1.4)
+    blind_band: tuple[float, float] = (0.02, 0.5)
+    zoom_pole_power: float = 0.85
+
+    def __post_init__(self) -> None:
+        for name, (lo, hi) in (("prior_band", self.prior_band), ("blind_band", self.blind_band)):
+            if not 0.0 < lo < hi:
+                raise InputError(f"{name} must be (lo, hi) with 0 < lo < hi, got {(lo, hi)!r}")
+        if not 0.0 < self.zoom_pole_power < 1.0:
+            raise InputError(f"zoom_pole_power must be in (0, 1), got {self.zoom_pole_power!r}")
 
 
 # --------------------------------------------------------------------------- kernels
@@ -207,503 +247,7 @@ def op_to_span(op: np.ndarray) -> tuple[np.ndarray, float, float]:
     return (op - c) * g + 50.0, c, g
 
 
-@numba.njit(cache=True)
-def _lowpass_bank(X, a):
-    """Unit-gain first-order filters ``y[t] = a y[t-1] + (1 - a) x[t]``.
-
-    X is (k, n); a is (p,); returns (p, k, n), each filter started at steady
-    state on its first input so no start-up transient enters the fit.
-    """
-    p = a.shape[0]
-    k, n = X.shape
-    out = np.empty((p, k, n))
-    for ia in range(p):
-        aa = a[ia]
-        for i in range(k):
-            y = X[i, 0]
-            for t in range(n):
-                y = aa * y + (1.0 - aa) * X[i, t]
-                out[ia, i, t] = y
-    return out
-
-
-@numba.njit(cache=True)
-def _gram(F, Z, y, d, nb, lo, hi, stride=1):
-    """Normal equations of ``y[t] ~ sum_j F[:, t-d-j] + Z[:, t] + 1`` on [lo, hi).
-
-    F (m, n) filtered valve columns (each enters with nb taps), Z (p, n)
-    regressors that bypass the process (loads), a constant last.
-    """
-    m = F.shape[0]
-    p = Z.shape[0]
-    q = m * nb + p + 1
-    G = np.zeros((q, q))
-    b = np.zeros(q)
-    if m == 1 and p == 0 and nb <= 2:
-        yy = _gram_one(F[0], y, d, nb, lo, hi, stride, G, b)
-        return G, b, yy
-    r = np.empty(q)
-    yy = 0.0
-    for t in range(lo, hi, stride):
-        c = 0
-        for i in range(m):
-            for j in range(nb):
-                tt = t - d - j
-                if tt < 0:
-                    tt = 0
-                r[c] = F[i, tt]
-                c += 1
-        for i in range(p):
-            r[c] = Z[i, t]
-            c += 1
-        r[c] = 1.0
-        yt = y[t]
-        if yt != yt:  # NaN: a gap in PV carries no information
-            continue
-        for u in range(q):
-            b[u] += r[u] * yt
-            for v in range(u, q):
-                G[u, v] += r[u] * r[v]
-        yy += yt * yt
-    for u in range(q):
-        for v in range(u):
-            G[u, v] = G[v, u]
-    return G, b, yy
-
-
-@numba.njit(cache=True)
-def _design_apply(F, Z, coef, d, nb):
-    """Evaluate ``sum coef * regressors`` over the whole record (see _gram)."""
-    m = F.shape[0]
-    p = Z.shape[0]
-    n = F.shape[1]
-    out = np.empty(n)
-    for t in range(n):
-        acc = 0.0
-        c = 0
-        for i in range(m):
-            for j in range(nb):
-                tt = t - d - j
-                if tt < 0:
-                    tt = 0
-                acc += coef[c] * F[i, tt]
-                c += 1
-        for i in range(p):
-            acc += coef[c] * Z[i, t]
-            c += 1
-        acc += coef[c]
-        out[t] = acc
-    return out
-
-
-@numba.njit(cache=True)
-def _small_solve(A, x):
-    """Solve A z = x for a small symmetric positive system (Cholesky), in place."""
-    q = A.shape[0]
-    for j in range(q):
-        s = A[j, j]
-        for k in range(j):
-            s -= A[j, k] * A[j, k]
-        s = np.sqrt(s) if s > 0.0 else 1e-150
-        A[j, j] = s
-        for i in range(j + 1, q):
-            t = A[i, j]
-            for k in range(j):
-                t -= A[i, k] * A[j, k]
-            A[i, j] = t / s
-    for i in range(q):
-        t = x[i]
-        for k in range(i):
-            t -= A[i, k] * x[k]
-        x[i] = t / A[i, i]
-    for i in range(q - 1, -1, -1):
-        t = x[i]
-        for k in range(i + 1, q):
-            t -= A[k, i] * x[k]
-        x[i] = t / A[i, i]
-    return x
-
-
-@numba.njit(cache=True)
-def _gram_one(u, y, d, nb, lo, hi, stride, G, b):
-    """:func:`_gram` for one valve column of one or two taps and no loads, in place.
-
-    The sums are kept in scalars, which the compiler holds in registers (the
-    general loop is three times slower); returns sum y^2.
-    """
-    s00 = 0.0
-    s01 = 0.0
-    s11 = 0.0
-    s0 = 0.0
-    s1 = 0.0
-    m = 0.0
-    sy0 = 0.0
-    sy1 = 0.0
-    sy = 0.0
-    syy = 0.0
-    for t in range(lo, hi, stride):
-        yt = y[t]
-        if yt != yt:  # NaN: a gap in PV carries no information
-            continue
-        t0 = t - d
-        u0 = u[t0 if t0 >= 0 else 0]
-        s00 += u0 * u0
-        s0 += u0
-        sy0 += u0 * yt
-        if nb == 2:
-            t1 = t0 - 1
-            u1 = u[t1 if t1 >= 0 else 0]
-            s01 += u0 * u1
-            s11 += u1 * u1
-            s1 += u1
-            sy1 += u1 * yt
-        m += 1.0
-        sy += yt
-        syy += yt * yt
-    c = nb  # the constant's column, after the taps
-    G[0, 0] = s00
-    G[0, c] = G[c, 0] = s0
-    G[c, c] = m
-    b[0] = sy0
-    b[c] = sy
-    if nb == 2:
-        G[0, 1] = G[1, 0] = s01
-        G[1, 1] = s11
-        G[1, 2] = G[2, 1] = s1
-        b[1] = sy1
-    return syy
-
-
-@numba.njit(cache=True)
-def _batch_gain_fit(U, y, d, nb, lo, hi, stride=1, opp=NO_OPPOSITE_TAPS):
-    """For each row of U (k, n): least squares ``y[t] ~ sum_j b_j U[t-d-j] + c`` on [lo, hi).
-
-    Returns the RSS of each candidate (k,): the separable step of the global
-    search, one compiled pass across candidates.
-    """
-    k = U.shape[0]
-    q = nb + 1
-    rss = np.empty(k)
-    G = np.empty((q, q))
-    b = np.empty(q)
-    Z = np.empty((0, U.shape[1]))
-    for i in range(k):
-        if nb <= 2:
-            syy = _gram_one(U[i], y, d, nb, lo, hi, stride, G, b)
-        else:
-            G, b, syy = _gram(U[i:i + 1], Z, y, d, nb, lo, hi, stride)
-        # same-sign numerator taps, as in every fit of the linear part
-        _, acc = _same_sign_solve(G, b, syy, 1, nb, opp)
-        rss[i] = acc
-    return rss
-
-
 # --------------------------------------------------------------------------- helpers
-
-
-def _fill_gaps(x: np.ndarray) -> np.ndarray:
-    """Linear interpolation over NaN runs (the valve must be driven every sample)."""
-    ok = np.isfinite(x)
-    if ok.all():
-        return x.astype(float, copy=True)
-    idx = np.arange(x.size)
-    return np.interp(idx, idx[ok], x[ok])
-
-
-def dominant_period(x: np.ndarray) -> float:
-    """Dominant period of x in samples from its periodogram (NaN if none).
-
-    A cheap local estimate for decimation and the delay range only; the
-    oscillation detector of engine.oscillation is the reference.
-    """
-    x = _fill_gaps(np.asarray(x, float))
-    x = x - x.mean()
-    n = x.size
-    if n < 16 or not np.any(x):
-        return float("nan")
-    p = np.abs(np.fft.rfft(x * np.hanning(n))) ** 2
-    f = np.fft.rfftfreq(n)
-    ok = (f > 2.0 / n) & (f < 0.45)
-    if not ok.any():
-        return float("nan")
-    i = np.flatnonzero(ok)[np.argmax(p[ok])]
-    return float(1.0 / f[i])
-
-
-def decimation_factor(n: int, period_samples: float, *, max_samples: int,
-                      min_period_samples: float) -> int:
-    """How many samples to merge so the record has <= max_samples samples.
-
-    Never so many that the dominant oscillation keeps fewer than
-    ``min_period_samples`` samples per period: decimation is only taken
-    where the period allows it.
-    """
-    if n <= max_samples:
-        return 1
-    want = int(np.ceil(n / max_samples))
-    if np.isfinite(period_samples):
-        allow = int(period_samples // min_period_samples)
-    else:
-        allow = 1
-    return max(1, min(want, allow))
-
-
-def _tau_grid(ts_eff: float, tau_max_samples: float, n_grid: int) -> np.ndarray:
-    """Poles a = exp(-1/tau) for tau log-spaced in [0.3, tau_max] samples."""
-    tau = np.geomspace(0.3, max(tau_max_samples, 1.0), n_grid)
-    return np.exp(-1.0 / tau)
-
-
-@dataclass(frozen=True)
-class LinearFit:
-    """Output-error fit of the linear part (internal; see :func:`fit_linear`)."""
-
-    a: float
-    d: int
-    nb: int
-    coef: np.ndarray
-    rss: float
-    n_used: int
-    integrating: bool
-    start: int = 0
-
-
-def fit_linear(V: np.ndarray, y: np.ndarray, lo: int, hi: int, *,
-               Z: np.ndarray | None = None, delays: np.ndarray, poles: np.ndarray,
-               nb: int = 1, integrating: bool = False, refine: bool = True,
-               stride: int = 1, opp: float = NO_OPPOSITE_TAPS) -> LinearFit:
-    """Output-error least-squares fit of the linear part on samples [lo, hi).
-
-    ``pv[t] ~ sum_i sum_j b_ij F_a(V_i)[t-d-j] + Z[:, t] . g + c`` with F_a the
-    unit-gain first-order lag (FOPDT; ``integrating``: a running sum, plus a
-    ramp column for the input offset). ``stride`` > 1 uses every stride-th row
-    of the fit span in the normal equations (the model is still simulated at
-    every sample): on long records the rows are highly redundant. a and d are searched on the grids (then
-    a by Brent's method), the b, g, c by linear least squares: for a given pole
-    and delay the simulated PV is linear in them, so the fit is an exact
-    output-error (simulation) fit, not an equation-error one.
-    """
-    V = np.atleast_2d(V)
-    n = V.shape[1]
-    if Z is None:
-        Z = np.zeros((0, n))
-    if integrating:
-        ramp = np.arange(n, dtype=float) / n
-        Zi = np.vstack([Z, ramp[None, :]])
-        F = _running_sum(V, lo)[None]
-        fit = _best_over(F, np.array([1.0]), Zi, y, lo, hi, delays, nb, True, stride, opp)
-        return LinearFit(fit.a, fit.d, fit.nb, fit.coef, fit.rss, fit.n_used, True, lo)
-    F = _lowpass_bank(np.ascontiguousarray(V), poles)
-    if delays.size > 12:
-        # coarse delays first, then every delay near the best
-        coarse = np.unique(np.round(np.geomspace(delays[0], delays[-1], 10)).astype(int))
-        b0 = _best_over(F, poles, Z, y, lo, hi, coarse, nb, False, stride, opp)
-        near = delays[np.abs(delays - b0.d) <= max(2, b0.d // 4)]
-        ia = int(np.argmin(np.abs(poles - b0.a)))
-        sel = np.arange(max(ia - 1, 0), min(ia + 2, poles.size))
-        best = _best_over(F[sel], poles[sel], Z, y, lo, hi, near, nb, False, stride, opp)
-        if b0.rss < best.rss:
-            best = b0
-    else:
-        best = _best_over(F, poles, Z, y, lo, hi, delays, nb, False, stride, opp)
-    if not refine or poles.size < 2:
-        return best
-    # Brent on log-tau between the grid neighbours of the best pole
-    ia = int(np.argmin(np.abs(poles - best.a)))
-    ltau = -1.0 / np.log(np.clip(poles, 1e-12, 1 - 1e-12))
-    lo_t = np.log(ltau[max(ia - 1, 0)])
-    hi_t = np.log(ltau[min(ia + 1, poles.size - 1)])
-    if hi_t - lo_t < 1e-6:
-        return best
-
-    def cost(lt: float) -> float:
-        a = np.exp(-1.0 / np.exp(lt))
-        Fa = _lowpass_bank(np.ascontiguousarray(V), np.array([a]))
-        return _solve(Fa[0], Z, y, best.d, nb, lo, hi, stride, opp)[1]
-
-    res = optimize.minimize_scalar(cost, bounds=(lo_t, hi_t), method="bounded",
-                                   options={"xatol": 0.02})
-    if res.fun < best.rss:
-        a = float(np.exp(-1.0 / np.exp(res.x)))
-        Fa = _lowpass_bank(np.ascontiguousarray(V), np.array([a]))
-        coef, rss, m = _solve(Fa[0], Z, y, best.d, nb, lo, hi, stride, opp)
-        return LinearFit(a, best.d, nb, coef, rss, m, False)
-    return best
-
-
-@numba.njit(cache=True)
-def _subset_solve(G, b, yy, keep):
-    """Least squares on the columns with ``keep[u]`` true (the others fixed at 0).
-
-    The normal equations are equilibrated (columns differ by orders of
-    magnitude: a running sum against a constant) and solved by Cholesky with
-    a tiny ridge that only guards exact collinearity. Returns the full-length
-    coefficient vector and the RSS.
-    """
-    q = G.shape[0]
-    idx = np.empty(q, dtype=np.int64)
-    m = 0
-    for u in range(q):
-        if keep[u]:
-            idx[m] = u
-            m += 1
-    D = np.empty(m)
-    for u in range(m):
-        g = G[idx[u], idx[u]]
-        D[u] = np.sqrt(g) if g > 1e-300 else 1e-150
-    A = np.empty((m, m))
-    x = np.empty(m)
-    for u in range(m):
-        x[u] = b[idx[u]] / D[u]
-        for v in range(m):
-            A[u, v] = G[idx[u], idx[v]] / (D[u] * D[v])
-        A[u, u] += 1e-10
-    z = _small_solve(A, x)
-    coef = np.zeros(q)
-    rss = yy
-    for u in range(m):
-        coef[idx[u]] = z[u] / D[u]
-        rss -= coef[idx[u]] * b[idx[u]]
-    if rss < 0.0:
-        rss = 0.0
-    return coef, rss
-
-
-@numba.njit(cache=True)
-def _same_sign_solve(G, b, yy, m, nb, opp=NO_OPPOSITE_TAPS):
-    """Least squares with the numerator taps of each valve column of one sign.
-
-    The taps ``b_0 .. b_{nb-1}`` of a valve column exist to spread a
-    fractional dead time over neighbouring samples (the zero-order hold of a
-    delay between two samples), so they must share a sign: two taps of
-    opposite sign make a differentiator whose steady-state gain nearly
-    cancels, which fits a closed-loop record in-sample and predicts nonsense.
-    ``opp`` admits opposite-sign taps that form a lead instead: the first tap
-    the largest and of the gain's sign, ``|sum b| >= opp * max |b|``
-    (default: never).
-    The constrained optimum over the union of the two sign quadrants is the
-    unconstrained one where it is feasible, else one with a tap at zero
-    (convex quadratic on each quadrant), so for ``nb = 2`` it is the better of
-    the two one-tap fits (delay d or d + 1); ``nb > 2`` drops the
-    opposite-sign taps of the smaller total magnitude and refits.
-    """
-    q = G.shape[0]
-    keep = np.ones(q, dtype=np.bool_)
-    coef, rss = _subset_solve(G, b, yy, keep)
-    if nb < 2:
-        return coef, rss
-    for i in range(m):
-        c0 = i * nb
-        pos = 0.0
-        neg = 0.0
-        for j in range(nb):
-            if coef[c0 + j] > 0.0:
-                pos += coef[c0 + j]
-            else:
-                neg -= coef[c0 + j]
-        if pos == 0.0 or neg == 0.0:
-            continue
-        big = 0.0
-        for j in range(nb):
-            big = max(big, abs(coef[c0 + j]))
-        if abs(pos - neg) >= opp * big and abs(coef[c0]) == big and (coef[c0] > 0.0) == (pos > neg):
-            # a lead (the thesis process (1.45z - 1)/(z^4 - 0.8z^3) has taps
-            # 1.45 and -1): the first tap is the largest and carries the
-            # gain's sign (a minimum-phase zero), and the steady-state gain
-            # stays well away from 0. An inverse response (first tap against
-            # the gain) is what a near-cancelling fit of noise looks like.
-            continue
-        if nb == 2:
-            best_c = coef
-            best_r = np.inf
-            for drop in range(2):
-                k2 = keep.copy()
-                k2[c0 + drop] = False
-                c2, r2 = _subset_solve(G, b, yy, k2)
-                if r2 < best_r:
-                    best_c, best_r = c2, r2
-            coef, rss = best_c, best_r
-            for j in range(nb):
-                keep[c0 + j] = coef[c0 + j] != 0.0
-        else:
-            for j in range(nb):
-                if (coef[c0 + j] > 0.0) == (pos < neg):
-                    keep[c0 + j] = False
-            coef, rss = _subset_solve(G, b, yy, keep)
-    return coef, rss
-
-
-@numba.njit(cache=True)
-def _gram_solve(F, Z, y, d, nb, lo, hi, stride=1, opp=NO_OPPOSITE_TAPS):
-    """Least squares of :func:`_gram`'s regression: coefficients, RSS, samples used.
-
-    The numerator taps of each valve column are kept of one sign
-    (:func:`_same_sign_solve`).
-    """
-    G, b, yy = _gram(F, Z, y, d, nb, lo, hi, stride)
-    coef, rss = _same_sign_solve(G, b, yy, F.shape[0], nb, opp)
-    return coef, rss, G[G.shape[0] - 1, G.shape[0] - 1]
-
-
-def _solve(F, Z, y, d, nb, lo, hi, stride=1, opp=NO_OPPOSITE_TAPS):
-    coef, rss, m = _gram_solve(F, Z, y, int(d), int(nb), int(lo), int(hi), int(stride), float(opp))
-    # RSS and count refer to the rows used; scale to the whole span
-    return coef, float(rss) * stride, int(m) * stride
-
-
-def _best_over(F, poles, Z, y, lo, hi, delays, nb, integrating, stride=1, opp=NO_OPPOSITE_TAPS):
-    best = None
-    for ia in range(F.shape[0]):
-        for d in delays:
-            coef, rss, m = _solve(F[ia], Z, y, int(d), nb, lo, hi, stride, opp)
-            if best is None or rss < best.rss:
-                best = LinearFit(float(poles[ia]), int(d), nb, coef, rss, m, integrating)
-    return best
-
-
-def _running_sum(V: np.ndarray, start: int) -> np.ndarray:
-    """Integral of the valve position from sample ``start`` on (0 before it).
-
-    Starting the integral where the fit starts keeps whatever the model got
-    wrong before (the valve's unknown initial state) out of every later sample:
-    the constant of integration is the fit's bias.
-    """
-    F = np.zeros_like(V, dtype=float)
-    F[:, start:] = np.cumsum(V[:, start:] - V[:, start:start + 1], axis=1)
-    return F
-
-
-def simulate_linear(fit: LinearFit, V: np.ndarray, Z: np.ndarray | None = None) -> np.ndarray:
-    """The fitted linear part's simulated PV over the whole record."""
-    V = np.atleast_2d(V)
-    n = V.shape[1]
-    if Z is None:
-        Z = np.zeros((0, n))
-    if fit.integrating:
-        Z = np.vstack([Z, (np.arange(n, dtype=float) / n)[None, :]])
-        F = _running_sum(V, fit.start)
-    else:
-        F = _lowpass_bank(np.ascontiguousarray(V), np.array([fit.a]))[0]
-    return _design_apply(np.ascontiguousarray(F), np.ascontiguousarray(Z), fit.coef,
-                         fit.d, fit.nb)
-
-
-def equation_error_delay(u: np.ndarray, y: np.ndarray, lo: int, hi: int,
-                         delays: np.ndarray) -> int:
-    """Dead time guess from ARX(1, 1) equation-error fits, one per delay.
-
-    ``y[t] ~ a y[t-1] + b u[t-d] + c``: cheap and good at locating the delay,
-    which then seeds the output-error search.
-    """
-    yl = np.concatenate([[y[0]], y[:-1]])
-    Z = yl[None, :]
-    best_d, best_rss = int(delays[0]), np.inf
-    F = np.ascontiguousarray(u[None, :])
-    for d in delays:
-        _, rss, _ = _solve(F, np.ascontiguousarray(Z), y, int(d), 1, lo, hi)
-        if rss < best_rss:
-            best_d, best_rss = int(d), rss
-    return best_d
 
 
 # --------------------------------------------------------------------------- result
@@ -766,23 +310,6 @@ class HammersteinFit:
         return self.num, self.den, self.delay, self.ts
 
 
-def _discrete_process(fit: LinearFit, q: int, ts: float):
-    """Map the (possibly decimated) unit-gain lag fit onto ts-sample coefficients."""
-    b = np.asarray(fit.coef[: fit.nb], float)
-    K = float(b.sum())
-    a_q = fit.a
-    tau_s = float(-q * ts / np.log(a_q)) if 0.0 < a_q < 1.0 else 0.0
-    a1 = float(np.exp(-ts / tau_s)) if tau_s > 0 else 0.0
-    delay = max(1, int(round(fit.d * q)))
-    theta = (fit.d - 1) * q * ts if fit.d >= 1 else 0.0
-    if fit.nb == 1:
-        num = (K * (1.0 - a1),)
-    else:
-        # extra taps were at q-sample spacing; keep their share of the gain
-        num = tuple(float(bi * (1.0 - a1)) for bi in b)
-    return K, tau_s, float(theta), num, (1.0, -a1), delay
-
-
 # --------------------------------------------------------------------------- public
 
 
@@ -790,7 +317,7 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
                          *, n_S: int = 11, n_J: int = 9, J_max_ratio: float = 1.5,
                          max_samples: int = 4000, search_samples: int = 2000,
                          min_period_samples: float = 24.0, max_delay: int | None = None,
-                         refine: bool = True) -> HammersteinFit:
+                         refine: bool = True, config: IdentifyConfig | None = None) -> HammersteinFit:
     """Identify the Choudhury valve (S, J) and a FOPDT / ARX process from OP and PV.
 
     Parameters
@@ -801,7 +328,7 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
         Sampling time, seconds.
     S0 : float, optional
         Prior stiction band (e.g. the ellipse estimate, thesis 4.5.1). The S grid
-        spans ``[0.5, 1.6] * S0``; without it ``[0.02, 0.5]`` of the OP range.
+        spans ``config.prior_band * S0``; without it ``config.blind_band`` of the OP range.
     n_S, n_J : int
         Global grid sizes; J runs from 0 to ``J_max_ratio * S`` for each S.
     max_samples : int
@@ -817,6 +344,8 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
     refine : bool
         Zoom the (S, J) grid twice around the best candidate (a finer grid each
         time, the linear part refitted) after the global grid.
+    config : IdentifyConfig, optional
+        Grid settings (defaults documented there).
 
     Returns
     -------
@@ -854,6 +383,7 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
     >>> round(fit.S, 1), round(fit.J, 1), round(fit.K, 1)
     (3.0, 1.5, 0.5)
     """
+    cfg = config or IdentifyConfig()
     op = np.asarray(op, dtype=float)
     pv = np.asarray(pv, dtype=float)
     if op.ndim != 1 or pv.ndim != 1 or op.shape != pv.shape:
@@ -866,7 +396,8 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
             f"identification needs >= {MIN_IDENT_SAMPLES} samples with finite op and pv, got {int(ok.sum())}")
     if S0 is not None and not (np.isfinite(S0) and S0 >= 0):
         raise InputError(f"S0 must be a finite band >= 0 in OP units, got {S0!r}")
-    op_f, _, g = op_to_span(_fill_gaps(op))
+    # the valve must be driven every sample
+    op_f, _, g = op_to_span(fill_gaps(op))
     if S0 is not None:
         S0 = S0 * g
     pv_m = np.where(np.isfinite(pv), pv, np.nan)
@@ -888,14 +419,14 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
         max_delay = int(np.clip(per_q / 3 if np.isfinite(per_q) else 20, 3, 40))
     delays = np.arange(1, max_delay + 1)
     tau_max = min(n / 5.0, 5 * per_q if np.isfinite(per_q) else n / 5.0)
-    poles = _tau_grid(ts * q, tau_max, 10)
+    poles = tau_grid(tau_max, 10)
     max_delay = int(min(max_delay, n // 10))
 
     if S0 is None or S0 <= 0:
-        S_grid = op_range * np.geomspace(0.02, 0.5, n_S)
+        S_grid = op_range * np.geomspace(*cfg.blind_band, n_S)
         S_ref = float(np.median(S_grid))
     else:
-        S_grid = S0 * np.linspace(0.7, 1.4, n_S)
+        S_grid = S0 * np.linspace(*cfg.prior_band, n_S)
         S_ref = float(S0)
 
     # 1. global grid over (S, J) x a coarse grid of linear parts (pole, delay):
@@ -905,7 +436,7 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
     lo = max(0, n - search_samples)
     J_grid = np.linspace(0.0, J_max_ratio * S_ref, n_J)
     SS, JJ = np.meshgrid(S_grid, J_grid, indexing="ij")
-    p_coarse = _tau_grid(ts * q, tau_max, 5)
+    p_coarse = tau_grid(tau_max, 5)
     d_coarse = np.unique(np.round(np.geomspace(1, max_delay, 7)).astype(int))
     combos = [(i, int(d)) for i in range(p_coarse.size) for d in d_coarse]
     rss, a_c, d_c = _grid_stage(opq, pvq, SS.ravel(), JJ.ravel(), p_coarse, combos, lo)
@@ -934,7 +465,7 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
             j_z = J_b + dJ * np.arange(-3, 4)
             s_z, j_z = s_z[s_z > 0], j_z[j_z >= 0]
             Sz, Jz = np.meshgrid(s_z, j_z, indexing="ij")
-            p_z, c_z = _local_combos(a_b, d_b, 0.85)
+            p_z, c_z = _local_combos(a_b, d_b, cfg.zoom_pole_power)
             rz, _, _ = _grid_stage(opq, pvq, Sz.ravel(), Jz.ravel(), p_z, c_z, lo_z)
             k = int(np.argmin(rz))
             S_b, J_b = float(Sz.ravel()[k]), float(Jz.ravel()[k])
@@ -1021,9 +552,10 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
         lin = lin2
 
     v_full = _valve_paths(op_f, np.array([S_b]), np.array([J_b]), np.zeros(1), float(op_f.size))
-    K, tau_s, theta, num, den, delay = _discrete_process(lin, q, ts)
+    proc = fit_process(lin, q, ts)
+    K, tau_s, theta, num, den, delay = proc.K, proc.tau, proc.theta, proc.num, proc.den, proc.delay
     # the full-rate simulation from the ts-sample process
-    pv_sim = _simulate_process(v_full[0], num, den, delay) + float(lin.coef[-1])
+    pv_sim = simulate_process(DiscreteProcess(*proc.process), v_full[0]) + float(lin.coef[-1])
     # the bias refers to the unit-gain filter's steady state, which equals the valve offset
     resid = pv - pv_sim
     good = np.isfinite(resid)
@@ -1088,9 +620,9 @@ def _candidate_rss(opq, pvq, S, J, a, d, lo, nb=2, opp=OPPOSITE_TAP_GAIN, V=None
     n = opq.size
     if V is None:
         V = _valve_paths(opq, S, J, np.zeros(S.size), float(n - 1), 0)
-    Fb = _lowpass_bank(V, np.array([a]))[0]
+    Fb = lowpass_bank(V, np.array([a]))[0]
     # every other row: neighbouring rows are nearly redundant (as in _grid_stage)
-    return _batch_gain_fit(Fb, pvq, int(d), nb, int(lo) + int(d) + nb, n, 2, float(opp))
+    return batch_gain_rss(Fb, pvq, int(d), nb, int(lo) + int(d) + nb, n, 2, float(opp))
 
 
 def _grid_stage(opq, pvq, S, J, poles, combos, lo, nb=1):
@@ -1102,14 +634,14 @@ def _grid_stage(opq, pvq, S, J, poles, combos, lo, nb=1):
     """
     n = opq.size
     V = _valve_paths(opq, S, J, np.zeros(S.size), float(n))
-    Fb = _lowpass_bank(V, poles)
+    Fb = lowpass_bank(V, poles)
     best = np.full(S.size, np.inf)
     a_b = np.zeros(S.size)
     d_b = np.ones(S.size, dtype=int)
     dmax = max(int(d) for _, d in combos)
     start = lo + dmax + nb
     for ia, d in combos:
-        r = _batch_gain_fit(Fb[ia], pvq, int(d), nb, start, n, 2)
+        r = batch_gain_rss(Fb[ia], pvq, int(d), nb, start, n, 2)
         better = r < best
         best[better] = r[better]
         a_b[better] = poles[ia]
@@ -1124,13 +656,3 @@ def _local_combos(a0, d0, a_pow):
     if d0 > 1:
         combos.append((0, d0 - 1))
     return poles, combos
-
-
-def _simulate_process(v: np.ndarray, num, den, delay: int) -> np.ndarray:
-    """``z^-delay num(z^-1)/den(z^-1)`` applied to v, started at steady state on v[0]."""
-    b = np.r_[np.zeros(delay), np.asarray(num, float)]
-    a = np.asarray(den, float)
-    gain = b.sum() / a.sum() if a.sum() != 0 else 0.0
-    y0 = gain * v[0]
-    zi = lfiltic(b, a, y=np.full(a.size, y0), x=np.full(b.size, v[0]))
-    return lfilter(b, a, v, zi=zi)[0]

@@ -57,21 +57,18 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy import signal
 
+from engine.archive import ArchiveConfig, detect_archive
 from engine.errors import InputError, InsufficientData
-from engine.identify import (
+from engine.identify import op_to_span, valve_burn_in
+from engine.linear_fit import (
     LinearFit,
-    _design_apply,
-    _fill_gaps,
-    _lowpass_bank,
-    _solve,
-    _tau_grid,
     decimation_factor,
-    dominant_period,
     fit_linear,
-    op_to_span,
+    fit_process,
     simulate_linear,
-    valve_burn_in,
+    tau_grid,
 )
+from engine.series import dominant_period, fill_gaps, peak_frequency
 from engine.types import Loop
 
 __all__ = ["CAUSES", "Finding", "ModelCheck", "ModelCheckConfig", "ModelStep", "check_model"]
@@ -125,6 +122,18 @@ class ModelCheckConfig:
     harmonic_tol : float
         A residual peak within this relative distance of a harmonic (or
         sub-harmonic) of the limit cycle counts as caused by it (0.08).
+    slip_band_factors : tuple of float
+        With J freed, the band S is also tried at these multiples of the prior
+        at the chosen J ((0.92, 0.96, 1.04, 1.08): with J > 0 the fit is very
+        sensitive to S, a band a few per cent too wide freezes the valve on
+        cycles that barely pass it; b3e6e9f measured the J-sweep model-check J
+        within 40 % on 100 -> 114 of 160 loops, ISDB 9/12, thesis 21/21, short
+        39/39 unchanged).
+    peak_band : float
+        The residual's spectral peak is refined within ``1 -+ peak_band`` of
+        its Welch frequency on an 8-fold zero-padded periodogram (0.3: wider
+        than the Welch bin at the shortest segment, narrower than the next
+        harmonic).
     """
 
     fit_fraction: float = 0.7
@@ -134,6 +143,8 @@ class ModelCheckConfig:
     min_period_samples: float = 20.0
     max_delay: int | None = None
     harmonic_tol: float = 0.08
+    slip_band_factors: tuple[float, ...] = (0.92, 0.96, 1.04, 1.08)
+    peak_band: float = 0.3
 
     def __post_init__(self) -> None:
         if not 0.3 <= self.fit_fraction <= 0.9:
@@ -323,14 +334,19 @@ class _Data:
         self.pv_archived: np.ndarray | None = None
         self.archived_pts: np.ndarray | None = None
 
-    def set_archive(self, kind: str) -> None:
-        """Mark the stored points of a compressed PV (NaN elsewhere) for fitting."""
+    def set_archive(self, kind: str, cfg: ArchiveConfig) -> None:
+        """Mark the stored points of a compressed PV (NaN elsewhere) for fitting.
+
+        A stored point is where the archive's read-back is not held
+        (``cfg.hold_tol``) or not on a straight line (``cfg.line_tol``), the
+        tolerances :func:`engine.archive.detect_archive` decided the kind with.
+        """
         x = self.pv
         scale = float(np.nanmax(x) - np.nanmin(x)) or 1.0
         if kind == "deadband":
-            pts = np.r_[True, np.abs(np.diff(x)) > 1e-7 * scale]
+            pts = np.r_[True, np.abs(np.diff(x)) > cfg.hold_tol * scale]
         else:
-            pts = np.r_[True, np.abs(np.diff(x, 2)) > 1e-6 * scale, True]
+            pts = np.r_[True, np.abs(np.diff(x, 2)) > cfg.line_tol * scale, True]
         self.pv_archived = np.where(pts, x, np.nan)
         self.archived_pts = pts
 
@@ -411,9 +427,8 @@ def _fit(spec: _Spec, data: _Data, *, search: str = "local", held: bool = True) 
         lin = fit_linear(V, y_fit, lo, data.n_fit, Z=Z, delays=delays, poles=data.poles,
                          integrating=True, nb=spec.nb, stride=data.stride)
     elif search == "fixed":
-        F = _lowpass_bank(np.ascontiguousarray(V), np.array([spec.a]))[0]
-        coef, rss, m = _solve(F, Z, y_fit, spec.d, spec.nb, lo, data.n_fit, data.stride)
-        lin = LinearFit(spec.a, spec.d, spec.nb, coef, rss, m, False)
+        lin = fit_linear(V, y_fit, lo, data.n_fit, Z=Z, delays=np.array([spec.d]), poles=np.array([spec.a]),
+                         refine=False, nb=spec.nb, stride=data.stride)
     else:
         if search == "full":
             delays, poles = data.delays, data.poles
@@ -425,11 +440,7 @@ def _fit(spec: _Spec, data: _Data, *, search: str = "local", held: bool = True) 
             poles = np.clip(spec.a ** np.array([1.0, 0.8, 1.25]), 0.0, 0.99999)
         lin = fit_linear(V, y_fit, lo, data.n_fit, Z=Z, delays=delays, poles=poles,
                          refine=(search in ("full", "wide")), nb=spec.nb, stride=data.stride)
-    if search == "fixed" and not spec.integrating:
-        # the filtered valve of the fixed pole is at hand: apply the fit to it
-        sim = _design_apply(F, np.ascontiguousarray(Z), lin.coef, lin.d, lin.nb)
-    else:
-        sim = simulate_linear(lin, V, Z)
+    sim = simulate_linear(lin, V, Z)
     sim = _output_map(spec, sim, pts)
     r = (data.pv[: data.n_fit] - sim[: data.n_fit])[lo:]
     rss_fit = float(np.nansum(r * r)) * data.n_fit / max(data.n_fit - lo, 1)
@@ -443,7 +454,7 @@ def _fit(spec: _Spec, data: _Data, *, search: str = "local", held: bool = True) 
 
 def _spectrum(r: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray, tuple[float, ...]]:
     """Periodogram of the residual (Welch, Hann) with its main peaks' periods (s)."""
-    x = _fill_gaps(r)
+    x = fill_gaps(r)
     x = signal.detrend(x)
     nper = int(min(x.size, 1024 if x.size >= 2048 else x.size))
     f, p = signal.welch(x, fs=1.0, nperseg=nper, detrend="constant")
@@ -457,17 +468,10 @@ def _spectrum(r: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray, tuple[f
     return ts / f, p, peaks
 
 
-def _peak_frequency(r: np.ndarray, f0: float) -> float:
+def _peak_frequency(r: np.ndarray, f0: float, band: float) -> float:
     """Refine a spectral peak near f0 (cycles/sample) on a zero-padded periodogram."""
-    x = _fill_gaps(r)
-    x = x - x.mean()
-    nfft = 1 << int(np.ceil(np.log2(8 * x.size)))
-    P = np.abs(np.fft.rfft(x * np.hanning(x.size), nfft)) ** 2
-    f = np.fft.rfftfreq(nfft)
-    band = (f > f0 * 0.7) & (f < f0 * 1.3)
-    if not band.any():
-        return f0
-    return float(f[band][np.argmax(P[band])])
+    f = peak_frequency(r, (f0 * (1.0 - band), f0 * (1.0 + band)), pad=8)
+    return f if np.isfinite(f) else f0
 
 
 def _harmonic_of(p: float, p_lc: float, tol: float) -> bool:
@@ -480,57 +484,6 @@ def _harmonic_of(p: float, p_lc: float, tol: float) -> bool:
         if 1 <= k <= 3 and abs(r / k - 1.0) <= tol:
             return True
     return False
-
-
-def _lattice(pv: np.ndarray) -> tuple[float, float, int] | None:
-    """PV resolution (q, offset, levels) when the values sit on a lattice, else None."""
-    x = pv[np.isfinite(pv)]
-    if x.size < 50:
-        return None
-    dx = np.abs(np.diff(x))
-    scale = float(np.ptp(x))
-    if scale <= 0:
-        return None
-    nz = dx[dx > 1e-9 * scale]
-    if nz.size < 10:
-        return None
-    q0 = float(np.percentile(nz, 2))
-    if q0 <= 1e-6 * scale:
-        return None
-    near = nz[nz < 1.5 * q0]
-    q = float(np.median(near)) if near.size else q0
-    r = (x - x[0]) / q
-    frac = np.abs(r - np.round(r))
-    levels = int(np.unique(np.round(r)).size)
-    if np.percentile(frac, 95) > 0.05 or levels > x.size / 4 or levels < 3:
-        return None
-    offset = float(x[0] - q * np.round(x[0] / q))
-    return q, offset, levels
-
-
-def _archive_kind(pv: np.ndarray) -> tuple[str, float, float] | None:
-    """Compression signature: ('deadband', E, share held) or ('swinging_door', E0, share linear)."""
-    x = pv[np.isfinite(pv)]
-    if x.size < 50:
-        return None
-    scale = float(np.ptp(x))
-    if scale <= 0:
-        return None
-    d1 = np.diff(x)
-    tol = 1e-7 * scale
-    held = float(np.mean(np.abs(d1) <= tol))
-    if held > 0.3:
-        jumps = np.abs(d1[np.abs(d1) > tol])
-        if jumps.size < 5:
-            return None
-        return "deadband", float(np.percentile(jumps, 5)), held
-    d2 = np.diff(x, 2)
-    lin = float(np.mean(np.abs(d2) <= 1e-6 * scale))
-    if lin > 0.3:
-        # the deviation is not in the data; start from the scale of the kinks
-        kinks = np.abs(d2[np.abs(d2) > 1e-6 * scale])
-        return "swinging_door", float(np.median(kinks)) if kinks.size else 0.01 * scale, lin
-    return None
 
 
 def _slips(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -631,7 +584,7 @@ def _ext_slip_jump(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted] 
     # the band is a prior (an ellipse or cluster estimate) and with J > 0 the
     # fit is very sensitive to it (a band a few per cent too wide freezes the
     # valve on cycles that barely pass it): try it either side at the chosen J
-    alt = _best_of([replace(out.spec, S=float(S * f)) for f in (0.92, 0.96, 1.04, 1.08)], data)
+    alt = _best_of([replace(out.spec, S=float(S * f)) for f in ctx["cfg"].slip_band_factors], data)
     if alt is not None and alt.rss_fit < out.rss_fit:
         fine = alt.spec.J + 0.1 * S * np.linspace(-0.8, 0.8, 9)
         alt = _best_of([replace(alt.spec, J=float(j)) for j in fine if j > 0], data) or alt
@@ -680,7 +633,7 @@ def _ext_disturbance(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted
     ts = data.ts
     best = None
     for P in cand[:2]:
-        f0 = _peak_frequency(r, 1.0 / P)
+        f0 = _peak_frequency(r, 1.0 / P, ctx["cfg"].peak_band)
         # the frequency must be right to a fraction of a cycle over the held-out part
         fs = f0 + (0.25 / data.n) * np.arange(-2, 3)
         b = _best_of([replace(cur.spec, f_dist=float(f)) for f in fs if f > 0], data)
@@ -688,7 +641,7 @@ def _ext_disturbance(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted
             best = b
     f0 = best.spec.f_dist
     # share of the residual's power within +-10 % of the peak frequency
-    fr, pr = signal.periodogram(signal.detrend(_fill_gaps(r)), fs=1.0)
+    fr, pr = signal.periodogram(signal.detrend(fill_gaps(r)), fs=1.0)
     band = (fr > 0.9 * f0) & (fr < 1.1 * f0)
     share = float(pr[band].sum() / pr.sum()) if pr.sum() > 0 else 0.0
     ev = (f"residual has a {_fmt(ts / f0)} s peak ({100 * share:.0f} % of its power) that the valve "
@@ -742,18 +695,20 @@ def _ext_nonlinearity(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitte
 
 
 def _ext_quantization(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted] | None:
-    if cur.spec.quant is not None or cur.spec.comp is not None or ctx["lattice"] is None:
+    arc = ctx["archive"]
+    if cur.spec.quant is not None or cur.spec.comp is not None or not arc.quantized:
         return None
-    q, off, levels = ctx["lattice"]
+    q, off, levels = arc.step, arc.offset, arc.levels
     ev = (f"PV takes only {levels} levels spaced {_fmt(q)} "
           f"({_fmt(q / (np.nanstd(data.pv) or 1))} of its std)")
     return ev, _fit(replace(cur.spec, quant=(q, off)), data, search="fixed")
 
 
 def _ext_compression(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted] | None:
-    if cur.spec.comp is not None or cur.spec.quant is not None or ctx["archive"] is None:
+    arc = ctx["archive"]
+    if cur.spec.comp is not None or cur.spec.quant is not None or not arc.compressed:
         return None
-    kind, E0, share = ctx["archive"]
+    kind, E0, share = arc.kind, arc.deviation, arc.share
     n_pts = int(data.archived_pts.sum()) if data.archived_pts is not None else 0
     if kind == "deadband":
         ev = (f"{100 * share:.0f} % of PV samples repeat the previous value although PV is not on a "
@@ -886,7 +841,7 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None)
     if not np.isfinite(loop.op).any() or np.nanstd(loop.op) == 0:
         raise InputError(f"loop {loop.name!r}: op is constant; a manual or stuck loop has no model to check")
 
-    op_full, _, g = op_to_span(_fill_gaps(loop.op))
+    op_full, _, g = op_to_span(fill_gaps(loop.op))
     pv_full = np.asarray(loop.pv, float)
     per_full = dominant_period(pv_full)
     q = decimation_factor(loop.n, per_full, max_samples=cfg.max_samples,
@@ -903,19 +858,16 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None)
     max_delay = int(min(max_delay, n_fit // 10))
     delays = np.arange(1, max_delay + 1)
     tau_max = min(n_fit / 5.0, 5 * per if np.isfinite(per) else n_fit / 5.0)
-    poles = _tau_grid(ts, tau_max, 10)
+    poles = tau_grid(tau_max, 10)
     data = _Data(op, pv, ts, n_fit, delays, poles)
     ctx = {
         "per": per,
         "cfg": cfg,
         "g": g,
-        "lattice": _lattice(pv_full),
-        "archive": None,
+        "archive": detect_archive(pv_full),
     }
-    if ctx["lattice"] is None:
-        ctx["archive"] = _archive_kind(pv_full)
-        if ctx["archive"] is not None:
-            data.set_archive(ctx["archive"][0])
+    if ctx["archive"].compressed:
+        data.set_archive(ctx["archive"].kind, ArchiveConfig())
 
     base = _fit(_Spec(S=float(S) * g), data, search="full")
     base_step = ModelStep(_describe(base.spec, base.lin, ts, g), base.nrmse, base.sim)
@@ -960,6 +912,8 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None)
     residual = pv - base.sim
     period_s, power, peaks = _spectrum(residual, ts)
     t = loop.t0 + loop.ts * q * np.arange(n)
+    # the final linear part in the loop's own sampling time and OP units
+    proc = fit_process(cur.lin, q, loop.ts)
     return ModelCheck(
         baseline=base_step, findings=tuple(findings), final=steps[-1], steps=tuple(steps),
         t=t, t_split=float(t[n_fit]) if n_fit < n else float(t[-1]), pv=pv, op=np.asarray(loop.op, float)[::q],
@@ -967,25 +921,9 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None)
         valve=(base.v - 50.0) / g + _op_centre(loop.op, g), period_s=period_s, power=power,
         peaks_s=peaks, limit_cycle_s=float(per * ts) if np.isfinite(per) else float("nan"),
         decimation=q, S=float(cur.spec.S / g), J=float(cur.spec.J / g),
-        **_process_fields(cur.lin, q, loop.ts, g),
+        K=proc.K * g, tau=proc.tau, theta=proc.theta,
+        process=(tuple(x * g for x in proc.num), proc.den, proc.delay, proc.ts),
     )
-
-
-def _process_fields(lin: LinearFit, q: int, ts: float, g: float) -> dict:
-    """The fitted linear part in the loop's own sampling time and OP units."""
-    b = np.asarray(lin.coef[: lin.nb], float) * g
-    K = float(b.sum())
-    delay = max(1, int(round(lin.d * q)))
-    if lin.integrating:
-        # running sum on the analysed grid: per original sample the gain is K / q
-        kps = K / q
-        return {"K": kps / ts, "tau": 0.0, "theta": float((delay - 1) * ts),
-                "process": ((kps,), (1.0, -1.0), delay, float(ts))}
-    tau = float(-q * ts / np.log(lin.a)) if 0.0 < lin.a < 1.0 else 0.0
-    a1 = float(np.exp(-ts / tau)) if tau > 0 else 0.0
-    num = (K * (1.0 - a1),) if q > 1 else tuple(float(x * (1.0 - a1)) for x in b)
-    return {"K": K, "tau": tau, "theta": float((delay - 1) * ts),
-            "process": (num, (1.0, -a1), delay, float(ts))}
 
 
 def _op_centre(op: np.ndarray, g: float) -> float:

@@ -19,6 +19,7 @@ import numpy as np
 from scipy import fft as _fft
 from scipy import stats as _stats
 
+from engine import series
 from engine.errors import InputError, InsufficientData
 
 __all__ = [
@@ -77,19 +78,7 @@ def prepare_series(
         raise InsufficientData(
             f"{name} must have >= {min_samples} finite samples, got {nv} of {a.size}"
         )
-    idx = np.arange(a.size, dtype=float)
-    if nv < a.size:
-        a = np.interp(idx, idx[valid], a[valid])
-    else:
-        a = a.copy()
-    if detrend:
-        # least-squares line through the finite samples only
-        t = idx - idx.mean()
-        tv = t[valid]
-        slope = float(np.dot(tv, a[valid] - a[valid].mean()) / max(np.dot(tv, tv), 1e-300))
-        a -= a[valid].mean() + slope * (t - tv.mean())
-    else:
-        a -= a[valid].mean()
+    a = series.detrend(series.fill_gaps(a, name), valid, line=detrend)
     return a, valid
 
 
@@ -374,7 +363,7 @@ def _dominant_frequency(a: np.ndarray, alpha: float = 1e-3) -> tuple[float, bool
     Returns (frequency, significant).
     """
     n = a.size
-    p = np.abs(np.fft.rfft(a * np.hanning(n))) ** 2
+    p = series.periodogram(a)[1]
     nb = p.size
     k = np.arange(nb)
     kmin = 3  # >= 3 cycles per record

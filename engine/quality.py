@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from engine.archive import detect_archive
 from engine.types import Loop
 
 __all__ = ["QualityConfig", "QualityReport", "assess_quality", "BLOCKING_FLAGS"]
@@ -50,17 +51,15 @@ class QualityConfig:
     coarse_step_sigma : float
         A quantization step above this multiple of the signal's standard
         deviation is coarse.
-    hold_share : float
-        A signal that repeats its previous value in more than this share of
-        samples (while not flat) is likely stored with a deadband.
-    straight_share : float
-        Share of samples on exactly straight sloped segments (>= ``straight_len``
-        samples) above which swinging-door interpolation is suspected.
-    straight_len : int
-        Minimum length of a straight segment.
     pi_r2 : float
         R^2 of the PI velocity-form fit above which MV behaves like an output
         (when it also fits better than OP itself).
+
+    Notes
+    -----
+    Whether a value sits on a lattice and how the archive compressed it are
+    decided by :func:`engine.archive.detect_archive` (its
+    :class:`~engine.archive.ArchiveConfig`), which the model check reads as well.
     """
 
     min_samples: int = 256
@@ -70,9 +69,6 @@ class QualityConfig:
     gap_share: float = 0.05
     coarse_levels: int = 20
     coarse_step_sigma: float = 0.25
-    hold_share: float = 0.5
-    straight_share: float = 0.3
-    straight_len: int = 5
     pi_r2: float = 0.97
 
 
@@ -102,9 +98,9 @@ class QualityReport:
     pv_step : float
         PV's quantization step (median spacing of its distinct values).
     hold_share : float
-        Share of PV samples equal to the previous one.
+        Share of PV samples equal to the previous one (engine.archive's tolerance).
     straight_share : float
-        Share of PV samples on exactly straight sloped segments.
+        Share of PV samples on a straight line with their neighbours (engine.archive's tolerance).
     mv_pi_r2 : float
         R^2 of MV's increments on a PI velocity law of the error (NaN without MV).
     """
@@ -142,20 +138,11 @@ def _is_flat(x: np.ndarray, rel: float) -> bool:
     return float(f.max() - f.min()) <= rel * max(abs(float(np.median(f))), 1.0)
 
 
-def _levels_and_step(x: np.ndarray) -> tuple[int, float, bool]:
-    """Distinct values, their median spacing, and whether they sit on a grid of that spacing."""
-    f = x[np.isfinite(x)]
-    u = np.unique(f)
-    if u.size < 2:
-        return int(u.size), 0.0, False
-    step = float(np.median(np.diff(u)))
-    if step <= 0:
-        return int(u.size), 0.0, False
-    r = (u - u[0]) / step
-    # a quantizer puts every level on multiples of its step; a periodic noise-free
-    # signal repeats values too, but at irregular spacings
-    on_grid = bool(np.mean(np.abs(r - np.round(r)) < 0.1) >= 0.8)
-    return int(u.size), step, on_grid
+def _levels_and_step(x: np.ndarray) -> tuple[int, float]:
+    """Distinct finite values and their median spacing (the step the warning reports)."""
+    u = np.unique(x[np.isfinite(x)])
+    step = float(np.median(np.diff(u))) if u.size >= 2 else 0.0
+    return int(u.size), step
 
 
 def _longest_equal_run(x: np.ndarray) -> tuple[int, float]:
@@ -309,12 +296,14 @@ def assess_quality(loop: Loop, config: QualityConfig | None = None) -> QualityRe
             how = "centred on 0 (mean removed?)" if centred else "not 0-100 % of span"
             warnings.append(f"op ranges from {_fmt(lo)} to {_fmt(hi)}, {how}: S is in op's units")
 
-    # quantization
-    pv_levels, pv_step, pv_grid = _levels_and_step(pv)
-    op_levels, op_step, op_grid = _levels_and_step(op)
-    for name, x, levels, step, grid, flat in (("pv", pv, pv_levels, pv_step, pv_grid, pv_flat),
-                                              ("op", op, op_levels, op_step, op_grid, op_flat)):
-        if flat or not grid:
+    # quantization and compression: engine.archive decides the lattice and the
+    # archive kind (the model check reads the same flags)
+    arc = {"pv": detect_archive(pv), "op": detect_archive(op)}
+    pv_levels, pv_step = _levels_and_step(pv)
+    op_levels, op_step = _levels_and_step(op)
+    for name, x, levels, step, flat in (("pv", pv, pv_levels, pv_step, pv_flat),
+                                        ("op", op, op_levels, op_step, op_flat)):
+        if flat or not arc[name].quantized:
             continue
         sd = float(np.nanstd(x))
         if levels < cfg.coarse_levels or step > cfg.coarse_step_sigma * sd:
@@ -323,28 +312,17 @@ def assess_quality(loop: Loop, config: QualityConfig | None = None) -> QualityRe
                             f"({step / sd:.2f} of its standard deviation); quantization can cause or mimic "
                             "limit cycles")
 
-    # compression: held values and straight segments in pv
-    hold = straight = 0.0
-    fin = pv[np.isfinite(pv)]
-    if fin.size > 3 and not pv_flat:
-        same = fin[1:] == fin[:-1]
-        hold = float(same.mean())
-        d1 = np.diff(fin)
-        d2 = np.diff(fin, 2)
-        tol = 1e-9 * max(float(np.max(np.abs(fin))), 1e-300)
-        on_line = (np.abs(d2) <= tol) & (np.abs(d1[1:]) > tol)
-        runs = _run_lengths(on_line)
-        long_runs = runs[runs >= cfg.straight_len - 2]
-        straight = float((long_runs + 2).sum() / fin.size) if long_runs.size else 0.0
-        if hold > cfg.hold_share and "pv_quantized" not in flags:
-            flags.add("compressed")
-            warnings.append(f"pv repeats its previous value in {100 * hold:.0f} % of samples: the historian "
-                            "probably stores it with a deadband (compression); small movements are lost")
-        if straight > cfg.straight_share:
-            flags.add("compressed")
-            warnings.append(f"{100 * straight:.0f} % of pv lies on exactly straight segments: the archive is "
-                            "probably swinging-door compressed and replayed by interpolation; export raw "
-                            "(uncompressed) data if possible")
+    a_pv = arc["pv"]
+    hold, straight = (a_pv.hold_share, a_pv.line_share) if not pv_flat else (0.0, 0.0)
+    if not pv_flat and a_pv.kind == "deadband":
+        flags.add("compressed")
+        warnings.append(f"pv repeats its previous value in {100 * a_pv.share:.0f} % of samples: the historian "
+                        "probably stores it with a deadband (compression); small movements are lost")
+    if not pv_flat and a_pv.kind == "swinging_door":
+        flags.add("compressed")
+        warnings.append(f"{100 * a_pv.share:.0f} % of pv lies on exactly straight segments: the archive is "
+                        "probably swinging-door compressed and replayed by interpolation; export raw "
+                        "(uncompressed) data if possible")
     if "resampled" in flags and "compressed" in flags:
         warnings.append("irregular time stamps together with straight or held segments: a compressed "
                         "archive; shapes in the PV-OP plot may be artefacts of compression")

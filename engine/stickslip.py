@@ -19,6 +19,7 @@ import numba
 import numpy as np
 
 from engine.errors import InputError, InsufficientData
+from engine.series import fill_gaps
 
 __all__ = ["StickSlipConfig", "Episode", "StickSlipResult", "find_stickslip"]
 
@@ -263,10 +264,7 @@ def _finite(name: str, x: object) -> np.ndarray:
     ok = np.isfinite(a)
     if ok.sum() < 20:
         raise InsufficientData(f"{name} must have >= 20 finite samples, got {int(ok.sum())}")
-    if not ok.all():
-        idx = np.arange(a.size)
-        a = np.interp(idx, idx[ok], a[ok])
-    return a
+    return fill_gaps(a, name)
 
 
 def _step_noise(x: np.ndarray) -> float:

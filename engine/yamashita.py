@@ -24,6 +24,7 @@ from scipy import fft as _fft
 
 from engine.errors import InputError, InsufficientData
 from engine.oscillation import bandpass
+from engine.series import fill_gaps
 
 __all__ = ["SYMBOLS", "YamashitaResult", "primitives", "yamashita"]
 
@@ -176,8 +177,7 @@ def _lowpassed_differences(a: np.ndarray, fc: float, k: float) -> tuple[np.ndarr
     valid = np.isfinite(a)
     if valid.sum() < 3:
         return dv_raw, thr_raw
-    idx = np.arange(a.size, dtype=float)
-    filled = np.interp(idx, idx[valid], a[valid]) if not valid.all() else a
+    filled = fill_gaps(a)
     m = filled.mean()
     lp = bandpass(filled - m, (0.0, fc)) + m
     lp[~valid] = np.nan
