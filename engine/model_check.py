@@ -57,7 +57,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy import signal
 
-from engine.archive import ArchiveConfig, detect_archive
+from engine.archive import ArchiveConfig, ArchiveFlags, detect_archive
 from engine.errors import InputError, InsufficientData
 from engine.identify import op_to_span, valve_burn_in
 from engine.linear_fit import (
@@ -297,6 +297,16 @@ class _Spec:
     a: float = 0.5
     d: int = 1
     nb: int = 2
+
+
+@dataclass(frozen=True)
+class _Context:
+    """What every extension reads: the period, the settings, OP's span factor, the archive."""
+
+    per: float
+    cfg: ModelCheckConfig
+    g: float
+    archive: ArchiveFlags
 
 
 @dataclass(frozen=True)
@@ -547,7 +557,7 @@ def _best_of(cands: list[_Spec], data: _Data, search: str = "fixed") -> _Fitted 
     return best
 
 
-def _ext_slip_jump(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted] | None:
+def _ext_slip_jump(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] | None:
     if cur.spec.J > 0 or cur.spec.S <= 0:
         return None
     S = cur.spec.S
@@ -558,7 +568,7 @@ def _ext_slip_jump(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted] 
     ev = ""
     if st.size >= 3:
         K = float(cur.lin.coef[0])
-        w = np.arange(cur.spec.d, cur.spec.d + max(3, int(ctx["per"] / 8) if np.isfinite(ctx["per"]) else 3))
+        w = np.arange(cur.spec.d, cur.spec.d + max(3, int(ctx.per / 8) if np.isfinite(ctx.per) else 3))
         idx = np.clip(st[:, None] + w[None, :], 0, data.n - 1)
         lead = np.nanmean(r[idx] * (sg * np.sign(K or 1.0))[:, None])
         ev = (f"after the {st.size} valve slips of the J=0 simulation the measured PV runs "
@@ -584,7 +594,7 @@ def _ext_slip_jump(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted] 
     # the band is a prior (an ellipse or cluster estimate) and with J > 0 the
     # fit is very sensitive to it (a band a few per cent too wide freezes the
     # valve on cycles that barely pass it): try it either side at the chosen J
-    alt = _best_of([replace(out.spec, S=float(S * f)) for f in ctx["cfg"].slip_band_factors], data)
+    alt = _best_of([replace(out.spec, S=float(S * f)) for f in ctx.cfg.slip_band_factors], data)
     if alt is not None and alt.rss_fit < out.rss_fit:
         fine = alt.spec.J + 0.1 * S * np.linspace(-0.8, 0.8, 9)
         alt = _best_of([replace(alt.spec, J=float(j)) for j in fine if j > 0], data) or alt
@@ -594,15 +604,15 @@ def _ext_slip_jump(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted] 
     return ev, out
 
 
-def _ext_drift(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted] | None:
+def _ext_drift(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] | None:
     if cur.spec.dS != 0 or cur.spec.S <= 0:
         return None
     op = data.op
     th = data.n // 3
     a1 = float(np.nanstd(signal.detrend(op[:th])))
     a3 = float(np.nanstd(signal.detrend(op[-th:])))
-    ev = (f"the OP oscillation changes over the record: std {_fmt(a1 / ctx['g'])} in the first third, "
-          f"{_fmt(a3 / ctx['g'])} in the last")
+    ev = (f"the OP oscillation changes over the record: std {_fmt(a1 / ctx.g)} in the first third, "
+          f"{_fmt(a3 / ctx.g)} in the last")
     S = cur.spec.S
     grid = S * np.linspace(-1.2, 1.2, 9)
     grid = grid[grid != 0]
@@ -612,7 +622,7 @@ def _ext_drift(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted] | No
     return ev, _fit(best.spec, data, search="full")
 
 
-def _ext_disturbance(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted] | None:
+def _ext_disturbance(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] | None:
     if cur.spec.f_dist is not None:
         return None
     r = (data.pv - cur.sim)[: data.n_fit]
@@ -622,7 +632,7 @@ def _ext_disturbance(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted
     # the limit cycle is the simulation's own oscillation (the measured PV may
     # be dominated by the very load being looked for)
     p_lc = dominant_period(cur.sim)
-    tol = ctx["cfg"].harmonic_tol
+    tol = ctx.cfg.harmonic_tol
     cand = [pk for pk in peaks[:3] if 4.0 < pk < data.n_fit / 3]
     if not cand:
         return None
@@ -633,7 +643,7 @@ def _ext_disturbance(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted
     ts = data.ts
     best = None
     for P in cand[:2]:
-        f0 = _peak_frequency(r, 1.0 / P, ctx["cfg"].peak_band)
+        f0 = _peak_frequency(r, 1.0 / P, ctx.cfg.peak_band)
         # the frequency must be right to a fraction of a cycle over the held-out part
         fs = f0 + (0.25 / data.n) * np.arange(-2, 3)
         b = _best_of([replace(cur.spec, f_dist=float(f)) for f in fs if f > 0], data)
@@ -655,7 +665,7 @@ def _ext_disturbance(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted
     return ev, _fit(best.spec, data, search="wide")
 
 
-def _ext_integrating(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted] | None:
+def _ext_integrating(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] | None:
     if cur.spec.integrating:
         return None
     r = (data.pv - cur.sim)[: data.n_fit]
@@ -669,7 +679,7 @@ def _ext_integrating(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted
     return ev, f
 
 
-def _ext_nonlinearity(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted] | None:
+def _ext_nonlinearity(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] | None:
     if cur.spec.beta != 0.0:
         return None
     r = (data.pv - cur.sim)[: data.n_fit]
@@ -684,7 +694,7 @@ def _ext_nonlinearity(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitte
     if hi - lo < 20.0:
         # over a narrow operating range any characteristic is locally linear
         return None
-    g = ctx["g"]
+    g = ctx.g
     ev = (f"the residual depends on the operating point: a quadratic in the valve position "
           f"({_fmt(lo / g)} to {_fmt(hi / g)}) explains {100 * r2:.0f} % of it")
     betas = np.array([-4.0, -2.5, -1.5, -0.75, 0.75, 1.5, 2.5, 4.0])
@@ -694,8 +704,8 @@ def _ext_nonlinearity(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitte
     return ev, _fit(best.spec, data, search="full")
 
 
-def _ext_quantization(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted] | None:
-    arc = ctx["archive"]
+def _ext_quantization(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] | None:
+    arc = ctx.archive
     if cur.spec.quant is not None or cur.spec.comp is not None or not arc.quantized:
         return None
     q, off, levels = arc.step, arc.offset, arc.levels
@@ -704,8 +714,8 @@ def _ext_quantization(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitte
     return ev, _fit(replace(cur.spec, quant=(q, off)), data, search="fixed")
 
 
-def _ext_compression(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted] | None:
-    arc = ctx["archive"]
+def _ext_compression(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] | None:
+    arc = ctx.archive
     if cur.spec.comp is not None or cur.spec.quant is not None or not arc.compressed:
         return None
     kind, E0, share = arc.kind, arc.deviation, arc.share
@@ -860,14 +870,9 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None)
     tau_max = min(n_fit / 5.0, 5 * per if np.isfinite(per) else n_fit / 5.0)
     poles = tau_grid(tau_max, 10)
     data = _Data(op, pv, ts, n_fit, delays, poles)
-    ctx = {
-        "per": per,
-        "cfg": cfg,
-        "g": g,
-        "archive": detect_archive(pv_full),
-    }
-    if ctx["archive"].compressed:
-        data.set_archive(ctx["archive"].kind, ArchiveConfig())
+    ctx = _Context(per=per, cfg=cfg, g=g, archive=detect_archive(pv_full))
+    if ctx.archive.compressed:
+        data.set_archive(ctx.archive.kind, ArchiveConfig())
 
     base = _fit(_Spec(S=float(S) * g), data, search="full")
     base_step = ModelStep(_describe(base.spec, base.lin, ts, g), base.nrmse, base.sim)
