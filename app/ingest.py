@@ -36,7 +36,7 @@ import numpy as np
 import pandas as pd
 
 from engine.errors import InputError
-from engine.types import LOOP_TYPES, MIN_SAMPLES, Loop
+from engine.types import LOOP_TYPES, MIN_SAMPLES, IngestFlags, Loop
 
 __all__ = [
     "IngestError",
@@ -47,10 +47,16 @@ __all__ = [
     "read_rows",
     "read_pi_webapi",
     "append_rows",
+    "ingest_flags",
     "loop_from_series",
     "loop_type_from_tag",
     "parse_mapping",
 ]
+
+#: Openings of the notes that say the samples were interpolated from irregular
+#: time stamps (written by :func:`loop_from_series`, read by :func:`ingest_flags`).
+_NOTE_IRREGULAR = "irregular sampling (steps from"
+_NOTE_TO_GRID = "resampled to the requested grid"
 
 #: Signal roles of a loop, in report order.
 ROLES = ("sp", "pv", "op", "mv")
@@ -476,6 +482,17 @@ def _nice_ts(ts: float) -> float:
     return float(f"{ts:.6g}")
 
 
+def ingest_flags(notes: Iterable[str]) -> IngestFlags:
+    """The :class:`engine.types.IngestFlags` of a loop rebuilt from its stored notes.
+
+    :func:`loop_from_series` sets the flags when it reads a record; a loop
+    the store rebuilds carries only the sentences it wrote, whose wording
+    this module owns (the engine never reads them).
+    """
+    return IngestFlags(resampled_from_irregular=any(
+        _NOTE_IRREGULAR in n or _NOTE_TO_GRID in n for n in notes))
+
+
 def loop_from_series(
     series: Mapping[str, tuple[np.ndarray, np.ndarray]],
     *,
@@ -544,6 +561,7 @@ def loop_from_series(
         raise InputError(f"loop {name!r}: no samples with a readable time stamp")
     steps = np.diff(times)
     regular = True
+    resampled = False  # interpolated from irregular time stamps (IngestFlags)
     ts_given = ts is not None
     if ts is None:
         ts = _nice_ts(float(np.median(steps))) if steps.size else 1.0
@@ -568,14 +586,16 @@ def loop_from_series(
             lo, hi = float(steps.min()), float(steps.max())
             mult = steps / ts
             if ts_given:
-                out_notes.append(f"time stamps (steps from {lo:g} to {hi:g} s) resampled to the requested grid "
+                resampled = True
+                out_notes.append(f"time stamps (steps from {lo:g} to {hi:g} s) {_NOTE_TO_GRID} "
                                  f"of {ts:g} s by linear interpolation")
             elif np.all(np.abs(mult - np.round(mult)) <= _REGULAR_TOL) and max_gap is not None:
                 missing = int(np.round(mult).sum() - steps.size)
                 out_notes.append(f"{missing} time stamps are missing (longest step {hi:g} s); steps longer than "
                                  f"{max_gap:g} samples are left as gaps")
             else:
-                out_notes.append(f"irregular sampling (steps from {lo:g} to {hi:g} s): resampled to a uniform "
+                resampled = True
+                out_notes.append(f"{_NOTE_IRREGULAR} {lo:g} to {hi:g} s): resampled to a uniform "
                                  f"grid of {ts:g} s by linear interpolation")
     sp = values.get("sp")
     if sp is not None and not np.isfinite(sp).any():
@@ -598,7 +618,8 @@ def loop_from_series(
         raise InputError(f"loop {name!r}: {role} has only {min(n_pv, n_op)} numeric samples of "
                          f"{values['pv'].size}; at least {MIN_SAMPLES} are needed")
     return Loop(pv=values["pv"], op=values["op"], sp=sp, mv=mv, ts=float(ts), name=name,
-                loop_type=loop_type, t0=t0, notes=tuple(dict.fromkeys(out_notes)))
+                loop_type=loop_type, t0=t0, notes=tuple(dict.fromkeys(out_notes)),
+                ingest=IngestFlags(resampled_from_irregular=resampled))
 
 
 # --------------------------------------------------------------------------- mapping
@@ -1205,7 +1226,7 @@ def append_rows(loop: Loop, batch: RowBatch) -> Loop:
         new[role] = np.concatenate([old, add])
     notes.extend(n for n in batch.notes if n not in notes)
     return Loop(pv=new["pv"], op=new["op"], sp=new.get("sp"), mv=new.get("mv"), ts=loop.ts, name=loop.name,
-                loop_type=loop.loop_type, t0=loop.t0, notes=tuple(notes))
+                loop_type=loop.loop_type, t0=loop.t0, notes=tuple(notes), ingest=loop.ingest)
 
 
 def read_pi_webapi(json_obj: Mapping[str, Any] | str | bytes, tag_roles: Mapping[str, str]) -> RowBatch:

@@ -695,6 +695,7 @@ class LoopFiles:
 
     def loop(self, rec: LoopRecord, *, window_s: float | None = None) -> Any:
         """An ``engine.types.Loop`` of the stored data (the latest ``window_s`` seconds if given)."""
+        from app.ingest import ingest_flags
         from engine.types import Loop
 
         start = None if window_s is None else rec.t_end - window_s
@@ -702,4 +703,4 @@ class LoopFiles:
         sp = s["sp"] if np.isfinite(s["sp"]).any() else None
         mv = s["mv"] if np.isfinite(s["mv"]).any() else None
         return Loop(pv=s["pv"], op=s["op"], sp=sp, mv=mv, ts=rec.ts, name=rec.name,
-                    loop_type=rec.loop_type, t0=s["t0"], notes=rec.notes)
+                    loop_type=rec.loop_type, t0=s["t0"], notes=rec.notes, ingest=ingest_flags(rec.notes))

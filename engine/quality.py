@@ -187,7 +187,8 @@ def assess_quality(loop: Loop, config: QualityConfig | None = None) -> QualityRe
     ----------
     loop : Loop
         The loop; its ``notes`` (left by the reader: resampling, repaired
-        values, ...) open the warnings.
+        values, ...) open the warnings, its ``ingest`` flags say what the
+        reader did (``resampled`` from irregular time stamps).
     config : QualityConfig, optional
         Thresholds; defaults documented on :class:`QualityConfig`.
 
@@ -227,7 +228,7 @@ def assess_quality(loop: Loop, config: QualityConfig | None = None) -> QualityRe
     both = np.isfinite(pv) & np.isfinite(op)
     n_usable = int(both.sum())
     gap_share = 1.0 - n_usable / n if n else 1.0
-    if any("irregular sampling" in s or "resampled" in s for s in loop.notes):
+    if loop.ingest.resampled_from_irregular:
         flags.add("resampled")
 
     if n_usable < cfg.min_samples:

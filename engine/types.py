@@ -8,7 +8,7 @@ import numpy as np
 
 from engine.errors import InputError, InsufficientData
 
-__all__ = ["Loop", "LOOP_TYPES", "MIN_SAMPLES"]
+__all__ = ["IngestFlags", "Loop", "LOOP_TYPES", "MIN_SAMPLES"]
 
 #: Loop types a user may declare; they select priors (e.g. integrating for level).
 LOOP_TYPES = ("flow", "level", "pressure", "temperature", "other")
@@ -26,6 +26,24 @@ def _as_series(name: str, x: object, n: int | None) -> np.ndarray:
     a = a.copy()
     a.flags.writeable = False
     return a
+
+
+@dataclass(frozen=True)
+class IngestFlags:
+    """What the reader did to a record, as flags the engine acts on.
+
+    ``Loop.notes`` keeps the reader's sentences for the report; the engine
+    reads these flags and never parses the sentences.
+
+    Attributes
+    ----------
+    resampled_from_irregular : bool
+        The time stamps were irregular (or off the requested grid) and the
+        samples were interpolated onto a uniform grid: straight segments may
+        be the reader's interpolation, not the archive's.
+    """
+
+    resampled_from_irregular: bool = False
 
 
 @dataclass(frozen=True)
@@ -50,6 +68,10 @@ class Loop:
         One of :data:`LOOP_TYPES`.
     t0 : float
         Time of the first sample, seconds (only used for display).
+    notes : tuple of str
+        The reader's sentences on what it did to the record (shown in the report).
+    ingest : IngestFlags
+        The same as flags, which the engine reads.
     """
 
     pv: np.ndarray
@@ -61,6 +83,7 @@ class Loop:
     loop_type: str = "other"
     t0: float = 0.0
     notes: tuple[str, ...] = field(default=())
+    ingest: IngestFlags = field(default_factory=IngestFlags)
 
     def __post_init__(self) -> None:
         pv = _as_series("pv", self.pv, None)

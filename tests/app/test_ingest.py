@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from app import ingest
-from app.ingest import IngestError, append_rows, read_loops, read_pi_webapi, read_rows
+from app.ingest import IngestError, append_rows, ingest_flags, read_loops, read_pi_webapi, read_rows
 
 ISDB = pathlib.Path(__file__).resolve().parents[2] / ".." / "shared" / "realdata" / "isdb"
 
@@ -232,6 +232,9 @@ def test_irregular_sampling_resampled_with_note(tmp_path):
     f = _write(tmp_path / "a.csv", ["t", "pv", "op"], [t, f_(t), f_(t) + 50])
     lp = read_loops(f).loops[0]
     assert any("irregular sampling" in n for n in lp.notes)
+    # the engine reads the structured flag; the store rebuilds it from the stored notes
+    assert lp.ingest.resampled_from_irregular
+    assert ingest_flags(lp.notes) == lp.ingest
     assert lp.ts == pytest.approx(1.0, rel=0.05)
     ok = np.isfinite(lp.pv)
     assert ok.mean() > 0.99
@@ -248,6 +251,7 @@ def test_wide_gap_in_time_left_missing(tmp_path):
     assert np.isnan(lp.pv[200:250]).all()
     np.testing.assert_allclose(lp.pv[250:], pv[200:])
     assert any("50 time stamps are missing" in n for n in lp.notes)
+    assert not lp.ingest.resampled_from_irregular  # gaps left as gaps: nothing interpolated
 
 
 def test_decimal_comma_with_states(tmp_path):

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from engine.quality import BLOCKING_FLAGS, QualityConfig, assess_quality
-from engine.types import Loop
+from engine.types import IngestFlags, Loop
 
 N = 2000
 
@@ -44,9 +44,13 @@ def test_clean_loop_has_no_flags():
 
 def test_notes_open_the_warnings_and_resampling_flag():
     pv, op, sp = _clean()
-    q = assess_quality(_loop(pv, op, sp, notes=["irregular sampling (steps from 0.5 to 3 s): resampled"]))
+    note = "irregular sampling (steps from 0.5 to 3 s): resampled"
+    flagged = Loop(pv=pv, op=op, sp=sp, notes=(note,), ingest=IngestFlags(resampled_from_irregular=True))
+    q = assess_quality(flagged)
     assert q.warnings[0].startswith("irregular sampling")
     assert "resampled" in q.flags
+    # the engine reads the flag, never the sentence
+    assert "resampled" not in assess_quality(_loop(pv, op, sp, notes=[note])).flags
 
 
 @pytest.mark.parametrize("scale", [1.0, 1e-60])
