@@ -20,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy import signal as _signal
 from scipy import stats as _stats
 
@@ -133,7 +134,7 @@ def _principal_indices(nfft: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def bicoherence(
-    x: object, nfft: int = 128, overlap: float = 0.5
+    x: ArrayLike, nfft: int = 128, overlap: float = 0.5
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """Squared bicoherence over the principal domain (thesis eq. 2.6 / 4.4).
 
@@ -264,7 +265,7 @@ def _choose_nfft(n: int, period: float | None) -> tuple[int, int]:
 
 
 def bicoherence_test(
-    x: object,
+    x: ArrayLike,
     *,
     fundamental: float | None = None,
     nfft: int | None = None,

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
+from numpy.typing import ArrayLike
 
 from engine.errors import InputError, InsufficientData
 from engine.series import fill_gaps
@@ -91,7 +92,7 @@ def _classify(value: float, threshold: tuple[float, float]) -> str:
     return "n/a"
 
 
-def _clean(name: str, x: object, n_min: int = 50) -> np.ndarray:
+def _clean(name: str, x: ArrayLike, n_min: int = 50) -> np.ndarray:
     a = np.asarray(x, dtype=float)
     if a.ndim != 1:
         raise InputError(f"{name} must be 1-D, got shape {a.shape}")

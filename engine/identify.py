@@ -506,9 +506,9 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
         # band of +-S_SPAN around the prior, coarse then fine.
         lin_c, J_c, S_c, lin_r = None, 0.0, S_ref, lin_0
         # the coarse joint grid and its valve paths are the same in both rounds
-        Sc, Jc = np.meshgrid(S_ref * (1.0 + S_SPAN * np.linspace(-1.0, 1.0, 9)),
+        S2, J2 = np.meshgrid(S_ref * (1.0 + S_SPAN * np.linspace(-1.0, 1.0, 9)),
                              S_ref * np.linspace(0.0, J_max_ratio, 16), indexing="ij")
-        Sc, Jc = Sc.ravel(), Jc.ravel()
+        Sc, Jc = S2.ravel(), J2.ravel()
         Vc = _valve_paths(opq, Sc, Jc, np.zeros(Sc.size), float(n - 1), 0)
         for k in range(2):
             if k and lin_r.d == lin_0.d and abs(np.log(lin_r.a / lin_0.a)) < 0.1:
@@ -535,6 +535,7 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
                                poles=poles, nb=2, opp=OPPOSITE_TAP_GAIN)
             if lin_c is None or lin_r.rss / max(lin_r.n_used, 1) < lin_c.rss / max(lin_c.n_used, 1):
                 lin_c, J_c, S_c = lin_r, J_r, S_r
+        assert lin_c is not None  # the first round always sets it
         if lin_c.rss / max(lin_c.n_used, 1) < lin_a.rss / max(lin_a.n_used, 1):
             S_b, J_b, d_b = S_c, J_c, lin_c.d
         else:

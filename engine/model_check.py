@@ -549,12 +549,20 @@ def _describe(spec: _Spec, lin: LinearFit, ts: float, g: float) -> str:
 
 
 def _best_of(cands: list[_Spec], data: _Data, search: str = "fixed") -> _Fitted | None:
+    """The candidate of the lowest fit-part RSS (None for no candidate)."""
     best = None
     for sp in cands:
         f = _fit(sp, data, search=search, held=False)
         if best is None or f.rss_fit < best.rss_fit:
             best = f
     return best
+
+
+def _best(first: _Spec, rest: list[_Spec], data: _Data) -> _Fitted:
+    """:func:`_best_of` of a candidate list that is never empty."""
+    best = _fit(first, data, search="fixed", held=False)
+    other = _best_of(rest, data)
+    return other if other is not None and other.rss_fit < best.rss_fit else best
 
 
 def _ext_slip_jump(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] | None:
@@ -582,7 +590,8 @@ def _ext_slip_jump(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitt
     out = None
     for _ in range(2):
         grid = S * np.linspace(0.1, 1.6, 16)
-        best = _best_of([replace(base, J=float(j)) for j in grid], data)
+        cands = [replace(base, J=float(j)) for j in grid]
+        best = _best(cands[0], cands[1:], data)
         fine = best.spec.J + 0.1 * S * np.linspace(-0.8, 0.8, 9)
         best = _best_of([replace(base, J=float(j)) for j in fine if j > 0], data) or best
         full = _fit(best.spec, data, search="full")
@@ -591,6 +600,7 @@ def _ext_slip_jump(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitt
         if full.spec.d == base.d and abs(np.log(full.spec.a / base.a)) < 0.1:
             break  # the linear part did not move: the J grid would not either
         base = replace(cur.spec, a=full.spec.a, d=full.spec.d)
+    assert out is not None  # the loop ran at least once
     # the band is a prior (an ellipse or cluster estimate) and with J > 0 the
     # fit is very sensitive to it (a band a few per cent too wide freezes the
     # valve on cycles that barely pass it): try it either side at the chosen J
@@ -616,7 +626,8 @@ def _ext_drift(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] 
     S = cur.spec.S
     grid = S * np.linspace(-1.2, 1.2, 9)
     grid = grid[grid != 0]
-    best = _best_of([replace(cur.spec, dS=float(x)) for x in grid], data)
+    cands = [replace(cur.spec, dS=float(x)) for x in grid]
+    best = _best(cands[0], cands[1:], data)
     fine = best.spec.dS + S * 0.15 * np.linspace(-1, 1, 5)
     best = _best_of([replace(cur.spec, dS=float(x)) for x in fine], data) or best
     return ev, _fit(best.spec, data, search="full")
@@ -649,6 +660,8 @@ def _ext_disturbance(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fi
         b = _best_of([replace(cur.spec, f_dist=float(f)) for f in fs if f > 0], data)
         if b is not None and (best is None or b.rss_fit < best.rss_fit):
             best = b
+    if best is None or best.spec.f_dist is None:
+        return None
     f0 = best.spec.f_dist
     # share of the residual's power within +-10 % of the peak frequency
     fr, pr = signal.periodogram(signal.detrend(fill_gaps(r)), fs=1.0)
@@ -698,7 +711,8 @@ def _ext_nonlinearity(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _F
     ev = (f"the residual depends on the operating point: a quadratic in the valve position "
           f"({_fmt(lo / g)} to {_fmt(hi / g)}) explains {100 * r2:.0f} % of it")
     betas = np.array([-4.0, -2.5, -1.5, -0.75, 0.75, 1.5, 2.5, 4.0])
-    best = _best_of([replace(cur.spec, beta=float(b)) for b in betas], data)
+    cands = [replace(cur.spec, beta=float(b)) for b in betas]
+    best = _best(cands[0], cands[1:], data)
     fine = np.clip(best.spec.beta * np.array([0.7, 0.85, 1.15, 1.3]), -4.5, 4.5)
     best = _best_of([best.spec] + [replace(cur.spec, beta=float(b)) for b in fine], data) or best
     return ev, _fit(best.spec, data, search="full")
@@ -743,18 +757,19 @@ _EXTENSIONS = {
 
 def _extension_sentence(cause: str, spec: _Spec, before: float, after: float, ts: float,
                         g: float) -> str:
+    nan = float("nan")
     what = {
         "slip_jump": lambda: f"freed the slip jump: J = {_fmt(spec.J / g)} (S = {_fmt(spec.S / g)})",
-        "external_disturbance": lambda: f"added a sinusoidal load of period {_fmt(ts / spec.f_dist)} s",
+        "external_disturbance": lambda: f"added a sinusoidal load of period {_fmt(ts / (spec.f_dist or nan))} s",
         "integrating_process": lambda: "replaced the first-order lag by an integrator with dead time",
         "valve_nonlinearity": lambda: (
             f"added an installed characteristic ({'equal-percentage' if spec.beta > 0 else 'quick-opening'}"
             f"-like, beta = {_fmt(spec.beta)}: gain x{_fmt(np.exp(abs(spec.beta)) if spec.beta else 1.0)} "
             f"across the span)"),
-        "quantization": lambda: f"quantized the simulated PV at {_fmt(spec.quant[0])}",
+        "quantization": lambda: f"quantized the simulated PV at {_fmt(spec.quant[0] if spec.quant else nan)}",
         "historian_compression": lambda: (
             f"fitted the process on the stored points only and read the simulated PV back "
-            f"through the archive ({'held between' if spec.comp[0] == 'deadband' else 'interpolated between'} "
+            f"through the archive ({'held between' if spec.comp and spec.comp[0] == 'deadband' else 'interpolated between'} "
             f"its time stamps)"),
         "stiction_drift": lambda: (f"let S drift linearly from {_fmt((spec.S - spec.dS / 2) / g)} "
                                    f"to {_fmt((spec.S + spec.dS / 2) / g)}"),

@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy import fft as _fft
 from scipy import stats as _stats
 
@@ -37,7 +38,7 @@ MIN_OSC_SAMPLES = 32
 
 # ----------------------------------------------------------------------------- helpers
 def prepare_series(
-    x: object, name: str, *, min_samples: int = MIN_OSC_SAMPLES, detrend: bool = True
+    x: ArrayLike, name: str, *, min_samples: int = MIN_OSC_SAMPLES, detrend: bool = True
 ) -> tuple[np.ndarray, np.ndarray]:
     """Validate a 1-D series, fill its gaps and remove its mean (and linear trend).
 
@@ -93,7 +94,7 @@ def zero_crossings(a: np.ndarray) -> np.ndarray:
     return i + frac
 
 
-def autocorrelation(x: object, max_lag: int | None = None) -> np.ndarray:
+def autocorrelation(x: ArrayLike, max_lag: int | None = None) -> np.ndarray:
     """Normalised autocorrelation function, NaN-aware, computed by FFT.
 
     Parameters
@@ -151,7 +152,7 @@ def autocorrelation(x: object, max_lag: int | None = None) -> np.ndarray:
     return c / c[0]
 
 
-def bandpass(x: object, band: tuple[float, float], *, taper: float = 0.1) -> np.ndarray:
+def bandpass(x: ArrayLike, band: tuple[float, float], *, taper: float = 0.1) -> np.ndarray:
     """Zero-phase FFT-domain band-pass ("Wiener" filter of Choudhury et al. 2006).
 
     Parameters
@@ -231,7 +232,7 @@ class Regularity:
     n_crossings: int
 
 
-def regularity(crossings: object, max_crossings: int | None = 11) -> Regularity:
+def regularity(crossings: ArrayLike, max_crossings: int | None = 11) -> Regularity:
     """Period and regularity from zero-crossing times (Thornhill et al. 2003).
 
     Parameters
@@ -406,7 +407,7 @@ def _dominant_frequency(a: np.ndarray, alpha: float = 1e-3) -> tuple[float, bool
 
 
 def detect_oscillation(
-    x: object,
+    x: ArrayLike,
     ts: float = 1.0,
     *,
     r_threshold: float = 1.0,

@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.interpolate import CubicSpline
 
 from engine.bicoherence import filter_band
@@ -61,7 +62,7 @@ class EllipseFit:
         return {"xc": self.xc, "yc": self.yc, "a": self.a, "b": self.b, "alpha": self.alpha}
 
 
-def fit_ellipse(x: object, y: object) -> EllipseFit:
+def fit_ellipse(x: ArrayLike, y: ArrayLike) -> EllipseFit:
     """Direct least-squares ellipse fit (Fitzgibbon et al. 1999, Halir-Flusser form).
 
     Parameters
@@ -230,7 +231,7 @@ def _window_stats(z: np.ndarray, n: int, L: int, hop: int) -> tuple[np.ndarray, 
     return starts, mean, sd, cnt
 
 
-def most_regular_segment(opf: object, *, L0: int = 1000, min_periods: int = 3) -> Segment:
+def most_regular_segment(opf: ArrayLike, *, L0: int = 1000, min_periods: int = 3) -> Segment:
     """Most regular window of a band-passed OP (Choudhury et al. 2008, thesis 4.5.1 step 3).
 
     Parameters
@@ -296,7 +297,7 @@ def most_regular_segment(opf: object, *, L0: int = 1000, min_periods: int = 3) -
 
 # ----------------------------------------------------------------------------- clustering
 def strip_clusters(
-    op: object, pv: object, *, width: float = 0.2, m: float = 2.0, max_iter: int = 100
+    op: ArrayLike, pv: ArrayLike, *, width: float = 0.2, m: float = 2.0, max_iter: int = 100
 ) -> tuple[np.ndarray, int]:
     """Two fuzzy c-means clusters of the strip along mean PV (thesis 4.5.2).
 
@@ -404,8 +405,8 @@ class QuantResult:
 
 
 def quantify(
-    op: object,
-    pv: object,
+    op: ArrayLike,
+    pv: ArrayLike,
     ts: float = 1.0,
     period_samples: float | None = None,
     band: tuple[float, float] | None = None,

@@ -17,6 +17,7 @@ from dataclasses import dataclass, replace
 
 import numba
 import numpy as np
+from numpy.typing import ArrayLike
 
 from engine.errors import InputError, InsufficientData
 from engine.series import fill_gaps
@@ -257,7 +258,7 @@ def _crests(ys: np.ndarray, s0: np.ndarray, e0: np.ndarray, cand: np.ndarray, si
     return out
 
 
-def _finite(name: str, x: object) -> np.ndarray:
+def _finite(name: str, x: ArrayLike) -> np.ndarray:
     a = np.asarray(x, dtype=float)
     if a.ndim != 1:
         raise InputError(f"{name} must be 1-D, got shape {a.shape}")

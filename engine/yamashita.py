@@ -20,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy import fft as _fft
 
 from engine.errors import InputError, InsufficientData
@@ -111,7 +112,7 @@ def _noise_threshold(dv: np.ndarray, k: float) -> float:
 
 
 def primitives(
-    v: object,
+    v: ArrayLike,
     threshold: float | None = None,
     *,
     k: float = 3.0,
@@ -254,8 +255,8 @@ def _align(dop: np.ndarray, dy: np.ndarray, lags: range) -> tuple[int, float]:
 
 
 def yamashita(
-    op: object,
-    y: object,
+    op: ArrayLike,
+    y: ArrayLike,
     *,
     pair: str = "op-mv",
     period_samples: float | None = None,
@@ -385,9 +386,9 @@ def yamashita(
     if isinstance(lowpass, str):
         if lowpass != "auto":
             raise InputError(f"lowpass must be a float, None or 'auto', got {lowpass!r}")
-        has_period = period_samples is not None and np.isfinite(period_samples)
         lowpass = None
-        if pair == "op-pv" and has_period and period_samples > 10:
+        if pair == "op-pv" and period_samples is not None and np.isfinite(period_samples) \
+                and period_samples > 10:
             dv_raw = np.diff(v)
             # smooth only when the noise hides PV's own motion at one-sample steps
             if _noise_threshold(dv_raw, k) > 0.5 * _robust_scale(dv_raw):
