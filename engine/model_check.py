@@ -129,6 +129,16 @@ class ModelCheckConfig:
         cycles that barely pass it; b3e6e9f measured the J-sweep model-check J
         within 40 % on 100 -> 114 of 160 loops, ISDB 9/12, thesis 21/21, short
         39/39 unchanged).
+    slip_j_grid : (float, float, int)
+        The slip jump's grid, ``numpy.linspace(lo, hi, n) * S`` ((0.1, 1.6, 16):
+        from a jump too small to matter to the overshoot pattern J > S of
+        Choudhury et al. 2005, thesis 3.3; no measurement recorded, set with
+        the model check in 613679e).
+    min_operating_range : float
+        The installed-characteristic extension is tried only where the valve
+        travels at least this much between its 5th and 95th percentile (20 %
+        of span: over a narrower range any characteristic is locally linear;
+        no measurement recorded, set in 70dd0a9).
     peak_band : float
         The residual's spectral peak is refined within ``1 -+ peak_band`` of
         its Welch frequency on an 8-fold zero-padded periodogram (0.3: wider
@@ -144,6 +154,8 @@ class ModelCheckConfig:
     max_delay: int | None = None
     harmonic_tol: float = 0.08
     slip_band_factors: tuple[float, ...] = (0.92, 0.96, 1.04, 1.08)
+    slip_j_grid: tuple[float, float, int] = (0.1, 1.6, 16)
+    min_operating_range: float = 20.0
     peak_band: float = 0.3
 
     def __post_init__(self) -> None:
@@ -589,7 +601,7 @@ def _ext_slip_jump(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitt
     base = cur.spec
     out = None
     for _ in range(2):
-        grid = S * np.linspace(0.1, 1.6, 16)
+        grid = S * np.linspace(*ctx.cfg.slip_j_grid)
         cands = [replace(base, J=float(j)) for j in grid]
         best = _best(cands[0], cands[1:], data)
         fine = best.spec.J + 0.1 * S * np.linspace(-0.8, 0.8, 9)
@@ -704,7 +716,7 @@ def _ext_nonlinearity(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _F
     beta, *_ = np.linalg.lstsq(X, r[ok], rcond=None)
     r2 = 1 - np.var(r[ok] - X @ beta) / (np.var(r[ok]) or 1.0)
     lo, hi = np.percentile(v, [5, 95])
-    if hi - lo < 20.0:
+    if hi - lo < ctx.cfg.min_operating_range:
         # over a narrow operating range any characteristic is locally linear
         return None
     g = ctx.g
