@@ -20,11 +20,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy import signal as _signal
 from scipy import stats as _stats
 
 from engine.errors import InputError
 from engine.oscillation import prepare_series
+from engine.series import spectrum_peak
 
 __all__ = [
     "BicoherenceResult",
@@ -132,7 +134,7 @@ def _principal_indices(nfft: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def bicoherence(
-    x: object, nfft: int = 128, overlap: float = 0.5
+    x: ArrayLike, nfft: int = 128, overlap: float = 0.5
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """Squared bicoherence over the principal domain (thesis eq. 2.6 / 4.4).
 
@@ -263,7 +265,7 @@ def _choose_nfft(n: int, period: float | None) -> tuple[int, int]:
 
 
 def bicoherence_test(
-    x: object,
+    x: ArrayLike,
     *,
     fundamental: float | None = None,
     nfft: int | None = None,
@@ -384,8 +386,9 @@ def bicoherence_test(
     if period is not None:
         f0d = q / period
     else:
-        pw = (np.abs(X[:, 2:top]) ** 2).mean(axis=0)
-        f0d = (2 + int(np.argmax(pw))) / nfft if pw.size else float("nan")
+        # the strongest averaged segment bin from bin 2 to top - 1
+        pw = (np.abs(X) ** 2).mean(axis=0)
+        f0d = spectrum_peak(np.arange(pw.size) / nfft, pw, (1.5 / nfft, (top - 0.5) / nfft))
     t3, _, _ = (
         harmonic_coupling(X, f0d, nfft) if np.isfinite(f0d) and 3 * f0d < 0.5 else (0.0, 0, 0)
     )

@@ -28,8 +28,10 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
+from numpy.typing import ArrayLike
 
 from engine.errors import InputError, InsufficientData
+from engine.series import fill_gaps
 
 __all__ = [
     "Discrimination",
@@ -90,18 +92,16 @@ def _classify(value: float, threshold: tuple[float, float]) -> str:
     return "n/a"
 
 
-def _clean(name: str, x: object, n_min: int = 50) -> np.ndarray:
+def _clean(name: str, x: ArrayLike, n_min: int = 50) -> np.ndarray:
     a = np.asarray(x, dtype=float)
     if a.ndim != 1:
         raise InputError(f"{name} must be 1-D, got shape {a.shape}")
     ok = np.isfinite(a)
     if ok.sum() < n_min:
         raise InsufficientData(f"{name} must have >= {n_min} finite samples, got {int(ok.sum())}")
-    if not ok.all():
-        # Gaps: linear interpolation keeps the cycle shapes; NaN runs are rare
-        # after ingest's checks and a few samples do not move these figures.
-        idx = np.arange(a.size)
-        a = np.interp(idx, idx[ok], a[ok])
+    # Gaps: linear interpolation keeps the cycle shapes; NaN runs are rare
+    # after ingest's checks and a few samples do not move these figures.
+    a = fill_gaps(a, name)
     return a - a.mean()
 
 
@@ -205,12 +205,6 @@ def half_cycles(x: np.ndarray, hysteresis: float) -> np.ndarray:
         Sample indices of the crossings, increasing.
     """
     return _crossings_hyst(np.ascontiguousarray(x, dtype=float), float(hysteresis))
-
-
-def _noise_sigma(x: np.ndarray) -> float:
-    """Robust noise std from first differences (MAD / 0.6745 / sqrt 2)."""
-    d = np.diff(x)
-    return float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2.0))
 
 
 def _smoothing_width(period_samples: float | None) -> int:

@@ -16,9 +16,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy import fft as _fft
 from scipy import stats as _stats
 
+from engine import series
 from engine.errors import InputError, InsufficientData
 
 __all__ = [
@@ -36,7 +38,7 @@ MIN_OSC_SAMPLES = 32
 
 # ----------------------------------------------------------------------------- helpers
 def prepare_series(
-    x: object, name: str, *, min_samples: int = MIN_OSC_SAMPLES, detrend: bool = True
+    x: ArrayLike, name: str, *, min_samples: int = MIN_OSC_SAMPLES, detrend: bool = True
 ) -> tuple[np.ndarray, np.ndarray]:
     """Validate a 1-D series, fill its gaps and remove its mean (and linear trend).
 
@@ -77,19 +79,7 @@ def prepare_series(
         raise InsufficientData(
             f"{name} must have >= {min_samples} finite samples, got {nv} of {a.size}"
         )
-    idx = np.arange(a.size, dtype=float)
-    if nv < a.size:
-        a = np.interp(idx, idx[valid], a[valid])
-    else:
-        a = a.copy()
-    if detrend:
-        # least-squares line through the finite samples only
-        t = idx - idx.mean()
-        tv = t[valid]
-        slope = float(np.dot(tv, a[valid] - a[valid].mean()) / max(np.dot(tv, tv), 1e-300))
-        a -= a[valid].mean() + slope * (t - tv.mean())
-    else:
-        a -= a[valid].mean()
+    a = series.detrend(series.fill_gaps(a, name), valid, line=detrend)
     return a, valid
 
 
@@ -104,7 +94,7 @@ def zero_crossings(a: np.ndarray) -> np.ndarray:
     return i + frac
 
 
-def autocorrelation(x: object, max_lag: int | None = None) -> np.ndarray:
+def autocorrelation(x: ArrayLike, max_lag: int | None = None) -> np.ndarray:
     """Normalised autocorrelation function, NaN-aware, computed by FFT.
 
     Parameters
@@ -162,7 +152,7 @@ def autocorrelation(x: object, max_lag: int | None = None) -> np.ndarray:
     return c / c[0]
 
 
-def bandpass(x: object, band: tuple[float, float], *, taper: float = 0.1) -> np.ndarray:
+def bandpass(x: ArrayLike, band: tuple[float, float], *, taper: float = 0.1) -> np.ndarray:
     """Zero-phase FFT-domain band-pass ("Wiener" filter of Choudhury et al. 2006).
 
     Parameters
@@ -242,7 +232,7 @@ class Regularity:
     n_crossings: int
 
 
-def regularity(crossings: object, max_crossings: int | None = 11) -> Regularity:
+def regularity(crossings: ArrayLike, max_crossings: int | None = 11) -> Regularity:
     """Period and regularity from zero-crossing times (Thornhill et al. 2003).
 
     Parameters
@@ -374,7 +364,7 @@ def _dominant_frequency(a: np.ndarray, alpha: float = 1e-3) -> tuple[float, bool
     Returns (frequency, significant).
     """
     n = a.size
-    p = np.abs(np.fft.rfft(a * np.hanning(n))) ** 2
+    p = series.periodogram(a)[1]
     nb = p.size
     k = np.arange(nb)
     kmin = 3  # >= 3 cycles per record
@@ -417,7 +407,7 @@ def _dominant_frequency(a: np.ndarray, alpha: float = 1e-3) -> tuple[float, bool
 
 
 def detect_oscillation(
-    x: object,
+    x: ArrayLike,
     ts: float = 1.0,
     *,
     r_threshold: float = 1.0,
