@@ -7,7 +7,10 @@ from typing import Any
 
 import numpy as np
 
+from engine.bicoherence import BicoherenceResult
 from engine.diagnose import LoopDiagnosis
+from engine.model_check import Finding, ModelCheck, ModelStep
+from engine.stickslip import StickSlipResult
 
 __all__ = ["report_from_diagnosis", "json_safe"]
 
@@ -49,15 +52,7 @@ def _float_list(a: np.ndarray) -> list:
     return obj.tolist()
 
 
-def _g(obj: Any, name: str, default: Any = None) -> Any:
-    if obj is None:
-        return default
-    if isinstance(obj, dict):
-        return obj.get(name, default)
-    return getattr(obj, name, default)
-
-
-def _down(a: Any, n: int = MAX_POINTS) -> list:
+def _down(a: np.ndarray | None, n: int = MAX_POINTS) -> list:
     if a is None:
         return []
     a = np.asarray(a, dtype=float).ravel()
@@ -66,72 +61,81 @@ def _down(a: Any, n: int = MAX_POINTS) -> list:
     return _float_list(a)
 
 
-def _predicted(comp: Any) -> dict:
-    pred = _g(comp, "predicted", None) or {}
-    out = {}
-    for k in COMPENSATORS:
-        p = _g(pred, k)
-        if p is None:
-            continue
-        out[k] = {f: json_safe(_g(p, f)) for f in ("var_pv", "var_op", "var_mv", "iae")}
-    return out
+def _compensation(d: LoopDiagnosis, half: float | None) -> dict:
+    """The contract's compensation section; without advice the inverse from S alone."""
+    comp = d.compensation
+    if comp is None:
+        return {"backlash_inverse": {"d_plus": json_safe(half),
+                                     "d_minus": json_safe(-half if half is not None else None)},
+                "knocker": {"a": None, "tau": None, "hk": None}, "predicted": {}}
+    bl, kn = comp.backlash_inverse, comp.knocker
+    return {"backlash_inverse": {"d_plus": json_safe(bl.d_plus), "d_minus": json_safe(bl.d_minus)},
+            "knocker": {"a": json_safe(kn.a), "tau": json_safe(kn.tau), "hk": json_safe(kn.hk)},
+            "predicted": {k: {f: json_safe(v) for f, v in comp.predicted[k].as_dict().items()}
+                          for k in COMPENSATORS if k in comp.predicted}}
 
 
-def _finding(f: Any) -> dict:
-    return {k: json_safe(_g(f, k)) for k in
-            ("cause", "evidence", "extension", "nrmse_before", "nrmse_after", "gain")}
+def _finding(f: Finding) -> dict:
+    return {"cause": f.cause, "evidence": f.evidence, "extension": f.extension,
+            "nrmse_before": json_safe(f.nrmse_before), "nrmse_after": json_safe(f.nrmse_after),
+            "gain": json_safe(f.gain)}
 
 
-def _model(m: Any) -> dict:
-    return {"model": json_safe(_g(m, "model")), "nrmse": json_safe(_g(m, "nrmse"))}
+def _model(m: ModelStep | None) -> dict:
+    if m is None:
+        return {"model": None, "nrmse": None}
+    return {"model": m.model, "nrmse": json_safe(m.nrmse)}
+
+
+def _phase_plot(d: LoopDiagnosis) -> dict:
+    loop, q, S = d.loop, d.quantification, d.S
+    ellipse = None
+    if q is not None and q.ellipse is not None:
+        ell = q.ellipse
+        ellipse = {"xc": json_safe(ell.xc), "yc": json_safe(ell.yc), "a": json_safe(ell.a),
+                   "b": json_safe(ell.b), "alpha": json_safe(ell.alpha)}
+    op_seg, pv_seg = (q.op_f, q.pv_f) if q is not None else (None, None)
+    if op_seg is None or pv_seg is None or np.size(op_seg) == 0:
+        op_seg, pv_seg = loop.op, loop.pv
+    clusters = np.empty(0) if q is None or q.cluster_centres is None else np.asarray(q.cluster_centres, float)
+    op_arr = np.asarray(op_seg, dtype=float)
+    centre = float(np.nanmean(op_arr)) if np.isfinite(op_arr).any() else float("nan")
+    return {"op": _down(op_seg), "pv": _down(pv_seg), "ellipse": ellipse,
+            "clusters": json_safe(clusters.reshape(-1, 2)) if len(clusters) else [],
+            "S_band": json_safe([centre - S / 2, centre + S / 2]) if math.isfinite(S) else None}
+
+
+def _bicoherence_plot(b: BicoherenceResult | None) -> dict | None:
+    if b is None:
+        return None
+    m = np.asarray(b.bicoherence, dtype=float)
+    fr = np.asarray(b.freqs, dtype=float)
+    if m.ndim == 2 and m.shape[0] > MAP_SIZE:
+        step = int(math.ceil(m.shape[0] / MAP_SIZE))
+        m, fr = m[::step, ::step], fr[::step]
+    return {"freqs": json_safe(fr), "map": json_safe(m),
+            "peak": {"f1": json_safe(b.f1), "f2": json_safe(b.f2)},
+            "ngi_threshold": json_safe(b.ngi_threshold), "nli_threshold": json_safe(b.nli_threshold)}
+
+
+def _model_check_plot(mc: ModelCheck | None) -> dict | None:
+    if mc is None:
+        return None
+    return {"t": _down(mc.t), "pv": _down(mc.pv), "baseline": _down(mc.baseline_sim),
+            "final": _down(mc.final_sim), "residual": _down(mc.residual), "op": _down(mc.op),
+            "spectrum": {"period_s": _down(mc.period_s), "power": _down(mc.power),
+                         "peaks_s": json_safe(list(mc.peaks_s))},
+            "steps": [{"model": s_.model, "nrmse": json_safe(s_.nrmse), "pv_sim": _down(s_.pv_sim)}
+                      for s_ in mc.steps],
+            "t_split": json_safe(mc.t_split)}
 
 
 def _plots(d: LoopDiagnosis) -> dict:
-    loop = d.loop
-    q = d.quantification
-    ell = _g(q, "ellipse")
-    ellipse = None
-    if ell is not None:
-        ellipse = {k: json_safe(_g(ell, k)) for k in ("xc", "yc", "a", "b", "alpha")}
-    op_seg = _g(q, "op_f")
-    pv_seg = _g(q, "pv_f")
-    if op_seg is None or pv_seg is None or np.size(op_seg) == 0:
-        op_seg, pv_seg = loop.op, loop.pv
-    clusters = _g(q, "cluster_centres")
-    clusters = [] if clusters is None else np.asarray(clusters, dtype=float)
-    S = d.S
-    op_arr = np.asarray(op_seg, dtype=float)
-    centre = float(np.nanmean(op_arr)) if np.isfinite(op_arr).any() else float("nan")
-    phase = {"op": _down(op_seg), "pv": _down(pv_seg), "ellipse": ellipse,
-             "clusters": json_safe(np.asarray(clusters, dtype=float).reshape(-1, 2)) if len(clusters) else [],
-             "S_band": json_safe([centre - S / 2, centre + S / 2]) if math.isfinite(S) else None}
-    b = d.bicoherence
-    bic = None
-    if b is not None:
-        m = np.asarray(_g(b, "bicoherence", np.empty((0, 0))), dtype=float)
-        fr = np.asarray(_g(b, "freqs", np.empty(0)), dtype=float)
-        if m.ndim == 2 and m.shape[0] > MAP_SIZE:
-            step = int(math.ceil(m.shape[0] / MAP_SIZE))
-            m, fr = m[::step, ::step], fr[::step]
-        bic = {"freqs": json_safe(fr), "map": json_safe(m), "peak": {"f1": json_safe(_g(b, "f1")),
-               "f2": json_safe(_g(b, "f2"))}, "ngi_threshold": json_safe(_g(b, "ngi_threshold", 0.0)),
-               "nli_threshold": json_safe(_g(b, "nli_threshold", 0.0))}
     y = d.yamashita
     yam = None
     if y is not None:
-        yam = {"counts": json_safe(_g(y, "counts", {})), "rho1": json_safe(_g(y, "rho1")),
-               "rho3": json_safe(_g(y, "rho3")), "threshold": json_safe(_g(y, "threshold", 0.25))}
-    mc = d.model_check
-    mcp = None
-    if mc is not None:
-        mcp = {"t": _down(_g(mc, "t")), "pv": _down(_g(mc, "pv")), "baseline": _down(_g(mc, "baseline_sim")),
-               "final": _down(_g(mc, "final_sim")), "residual": _down(_g(mc, "residual")),
-               "op": _down(_g(mc, "op")),
-               "spectrum": {"period_s": _down(_g(mc, "period_s")), "power": _down(_g(mc, "power")),
-                            "peaks_s": json_safe(list(_g(mc, "peaks_s", ()) or ()))},
-               "steps": [{"model": json_safe(_g(s_, "model")), "nrmse": json_safe(_g(s_, "nrmse")),
-                          "pv_sim": _down(_g(s_, "pv_sim"))} for s_ in (_g(mc, "steps") or ())],
-               "t_split": json_safe(_g(mc, "t_split"))}
+        yam = {"counts": json_safe(y.counts), "rho1": json_safe(y.rho1), "rho3": json_safe(y.rho3),
+               "threshold": json_safe(y.threshold)}
     evidence = [{"test": e.test, "value": json_safe(e.value), "threshold": json_safe(e.threshold),
                  "says": e.says, "agrees": bool(e.agrees)} for e in d.evidence]
     eps = []
@@ -140,11 +144,12 @@ def _plots(d: LoopDiagnosis) -> dict:
             eps = [{"start": ep.start, "stop": ep.stop, "op_travel": json_safe(ep.op_travel),
                     "pv_jump": json_safe(ep.pv_jump)} for ep in ss.episodes]
             break
-    return {"phase": phase, "bicoherence": bic, "yamashita": yam, "model_check": mcp,
-            "evidence": evidence, "stickslip": {"episodes": eps}}
+    return {"phase": _phase_plot(d), "bicoherence": _bicoherence_plot(d.bicoherence), "yamashita": yam,
+            "model_check": _model_check_plot(d.model_check), "evidence": evidence,
+            "stickslip": {"episodes": eps}}
 
 
-def _stickslip_reason(d: LoopDiagnosis, ss: Any) -> str | None:
+def _stickslip_reason(d: LoopDiagnosis, ss: StickSlipResult | None) -> str | None:
     """The episodes' sentence as the verdict weighed it (the evidence row's
     reason carries why episodes did not count, e.g. chance holds)."""
     if ss is None:
@@ -172,10 +177,7 @@ def report_from_diagnosis(d: LoopDiagnosis) -> dict:
         ``stickslip``, ``reason``, ``score``, ``failures`` beside them.
     """
     loop = d.loop
-    osc, bic, yam, q, mc, comp = (d.oscillation, d.bicoherence, d.yamashita, d.quantification,
-                                  d.model_check, d.compensation)
-    bl = _g(comp, "backlash_inverse")
-    kn = _g(comp, "knocker")
+    osc, bic, yam, q, mc = d.oscillation, d.bicoherence, d.yamashita, d.quantification, d.model_check
     S = d.S
     # A compensator is suggested only for a valve found sticky: on a healthy or
     # undecided loop a backlash inverse would add OP kicks to a valve that does
@@ -189,24 +191,24 @@ def report_from_diagnosis(d: LoopDiagnosis) -> dict:
         "verdict": d.verdict,
         "cause": d.cause,
         "data_quality": {"warnings": [str(w) for w in d.warnings]},
-        "oscillation": {"detected": bool(_g(osc, "detected", False)), "period": json_safe(_g(osc, "period")),
+        "oscillation": {"detected": bool(osc is not None and osc.detected),
+                        "period": json_safe(osc.period if osc is not None else None),
                         # a swing too slow for the record to confirm (s), else null
-                        "swing_period": json_safe(_g(osc, "swing_period_samples", float("nan")) * loop.ts)},
-        "nonlinearity": {"ngi": json_safe(_g(bic, "ngi")), "nli": json_safe(_g(bic, "nli")),
-                         "nonlinear": None if bic is None else bool(_g(bic, "nonlinear"))},
-        "yamashita": {"rho1": json_safe(_g(yam, "rho1")), "rho3": json_safe(_g(yam, "rho3")),
-                      "pair": _g(yam, "pair", "op-mv" if loop.mv is not None else "op-pv")},
-        "quantification": {"S_ellipse": json_safe(_g(q, "S_ellipse")), "S_cluster": json_safe(_g(q, "S_cluster")),
+                        "swing_period": json_safe((osc.swing_period_samples if osc is not None
+                                                   else float("nan")) * loop.ts)},
+        "nonlinearity": {"ngi": json_safe(bic.ngi) if bic is not None else None,
+                         "nli": json_safe(bic.nli) if bic is not None else None,
+                         "nonlinear": None if bic is None else bool(bic.nonlinear)},
+        "yamashita": {"rho1": json_safe(yam.rho1) if yam is not None else None,
+                      "rho3": json_safe(yam.rho3) if yam is not None else None,
+                      "pair": yam.pair if yam is not None else ("op-mv" if loop.mv is not None else "op-pv")},
+        "quantification": {"S_ellipse": json_safe(q.S_ellipse) if q is not None else None,
+                           "S_cluster": json_safe(q.S_cluster) if q is not None else None,
                            "S": json_safe(S), "J": json_safe(d.J), "S_source": d.S_source or None},
-        "compensation": {
-            "backlash_inverse": {"d_plus": json_safe(_g(bl, "d_plus", half)),
-                                 "d_minus": json_safe(_g(bl, "d_minus", -half if half is not None else None))},
-            "knocker": {"a": json_safe(_g(kn, "a")), "tau": json_safe(_g(kn, "tau")), "hk": json_safe(_g(kn, "hk"))},
-            "predicted": _predicted(comp),
-        },
-        "model_check": {"baseline": _model(_g(mc, "baseline")),
-                        "findings": [_finding(f) for f in (_g(mc, "findings") or [])],
-                        "final": _model(_g(mc, "final"))},
+        "compensation": _compensation(d, half),
+        "model_check": {"baseline": _model(mc.baseline if mc is not None else None),
+                        "findings": [_finding(f) for f in mc.findings] if mc is not None else [],
+                        "final": _model(mc.final if mc is not None else None)},
         "reason": d.reason,
         "score": json_safe(d.score),
         "evidence": [{"test": e.test, "value": json_safe(e.value), "threshold": json_safe(e.threshold),

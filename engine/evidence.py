@@ -1,0 +1,483 @@
+"""The evidence table: one builder per test, each turning a test's result into a vote.
+
+DiagnoseConfig          -- every threshold and weight :func:`engine.diagnose.diagnose` uses
+Evidence                -- one row of the table (the test's figure, threshold, vote, weight, why)
+bicoherence_evidence    -- Choudhury et al. 2004's NGI/NLI quadratic test, with a cubic extension
+yamashita_evidence      -- Yamashita 2006's rho3 on OP-MV or OP-PV
+horch_evidence          -- Horch 1999's OP-PV cross-correlation
+shape_evidence          -- area_ratio, curve_fit_index, op_curve_fit, level_curve_fit,
+                           level_kink_kurtosis (the discriminators' own votes)
+stickslip_mv_evidence   -- stuck-then-slip episodes of the measured valve position
+stickslip_evidence      -- stuck-then-slip episodes on PV (or a level loop's dPV/dt)
+stickslip_ramp_evidence -- one long clean OP ramp with PV frozen, then a jump
+model_slip_evidence     -- the model check's slip-jump finding
+valve_stuck_evidence    -- the measured position never moves while OP travels
+silence_saturated       -- shape tests' stiction votes n/a where OP sits at a limit
+
+Each builder reads one test's result and says "stiction", "no_stiction" or
+"n/a" with its reason; :func:`engine.diagnose.decide` weighs the votes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from engine.bicoherence import BicoherenceResult
+from engine.discriminators import Discrimination
+from engine.model_check import ModelCheck
+from engine.stickslip import Episode, StickSlipResult
+from engine.yamashita import YamashitaResult
+
+__all__ = [
+    "DIRECT_TESTS",
+    "SHAPE_TESTS",
+    "DiagnoseConfig",
+    "Evidence",
+    "bicoherence_evidence",
+    "horch_evidence",
+    "model_slip_evidence",
+    "shape_evidence",
+    "silence_saturated",
+    "stickslip_evidence",
+    "stickslip_mv_evidence",
+    "stickslip_ramp_evidence",
+    "valve_stuck_evidence",
+    "yamashita_evidence",
+]
+
+#: Tests that observe the valve's stick-slip directly (the measured valve
+#: position, or a long clean OP ramp with PV frozen): one suffices.
+DIRECT_TESTS = ("stickslip_mv", "stickslip_ramp")
+#: Tests that read stiction off the cycle's shape (nonlinearity, asymmetry,
+#: triangle/relay fits, the OP-PV phase): any other relay in the loop, such as
+#: OP clipped at its limits, makes the same shape.
+SHAPE_TESTS = ("bicoherence", "area_ratio", "curve_fit_index", "op_curve_fit", "horch_xcorr",
+               "level_curve_fit", "level_kink_kurtosis")
+
+
+@dataclass(frozen=True)
+class DiagnoseConfig:
+    """Settings of :func:`engine.diagnose.diagnose` (documented defaults).
+
+    Each threshold names its reason and the measurement that set it; the
+    commit that introduced it is given where its message records the
+    measurement (``git log -S'<value>' engine/diagnose.py``). "Set with the
+    rule" marks a value chosen with the rule's first version, with no
+    measurement of its own recorded.
+
+    Attributes
+    ----------
+    stiction_score : float
+        Weighted votes for stiction needed for the "stiction" verdict. Set with
+        the rule (9eae956); the ISDB development set has CHEM12 exactly on it.
+    min_stiction_tests : int
+        Independent tests that must say stiction (never one test's opinion; 9eae956).
+    no_stiction_score : float
+        Weighted votes (negative) for "no_stiction" of an oscillating loop
+        (9eae956; the ISDB development set has CHEM11 exactly on it).
+    witness_weight : float
+        Smallest weight of a test that counts towards ``min_stiction_tests``
+        (half-weight tests add to the score but are not witnesses; 873e091).
+    min_episodes : int
+        Stuck-then-slip episodes on PV that make the stick-slip test say stiction
+        (two: one hold can be chance; set with the rule, 9eae956).
+    min_coverage : float
+        In an oscillating loop, stick-slip episodes count only when they
+        appear in at least this share of the half cycles (85fd83d: a sticky
+        valve that drives the cycle sticks at nearly every reversal).
+    min_stuck_share : float
+        In a loop that does not oscillate, stick-slip episodes count only when
+        their stuck phases cover at least this share of the record (75176bf,
+        measured: >= 35 % for simulated single slips and stuck-then-slip loops,
+        0.9 % for the chance holds of ISDB PAP7, an external disturbance).
+    max_saturation : float
+        Where OP sits at a limit for at least this share of the record, the
+        shape tests' stiction votes are silenced (8450d52: the clipping is a
+        relay of its own; measured: unstable simulated loops 21-29 %, sticky
+        ones <= 7 %).
+    model_slip_vote : str
+        "gated" (default): the model check's slip-jump finding votes for
+        stiction unless the identified PI is proportional-dominant at the cycle
+        (|phase| < ``proportional_phase``: a loop cycling at its crossover,
+        whose sharp reversals a fitted jump can mimic -- seen on simulated
+        aggressive loops, 42166d0); "always"; "off".
+    model_slip_min_gain : float
+        The slip-jump finding votes only where its held-out gain reaches this
+        (measured: a linear FOPDT loop under a 200 s sinusoidal load gained
+        0.11 from a fitted jump; the ISDB sticky loops' slip findings gain
+        0.30-0.69).
+    model_slip_weight : float
+        Weight of the slip-jump finding: one test's vote (42166d0).
+    proportional_phase : float
+        Degrees: an identified PI whose phase at the cycle is within this of
+        zero is proportional-dominant there (a PI's phase runs from 0,
+        proportional, to -90, integral; 45 is where both actions are equal).
+        Gates the slip-jump vote (``model_slip_vote``) and names the cause
+        "tuning" rather than "external_disturbance" (9eae956, 42166d0).
+    pi_phase_range : (float, float)
+        Degrees: the fit of OP on the error is read as a PI only where its
+        phase at the cycle lies in this range ([-90, 0] with 10 and 15 deg of
+        slack for noise); outside it the fit failed (feedforward, cascade, a
+        logged SP missing) and the cause is "unknown" (825e600).
+    horch_gate : bool
+        Silence Horch's test where the identified PI is integral-dominant at
+        the cycle (|phase| > 60 deg): OP = -C(jw) PV for any cycle, so the
+        cross-correlation is then odd whatever the cause. Measured: without the
+        gate the test calls external sinusoids on the thesis loop odd and more
+        simulated disturbance loops end inconclusive; on ISDB the gate costs
+        nothing (bench_isdb).
+    horch_odd_weight, horch_even_weight : float
+        Weights of Horch's "stiction" and "no_stiction" votes.
+    bicoherence_weight : float
+        Weight of a nonlinear bicoherence (a rejection of linearity; 9eae956).
+    linear_bicoherence_weight : float
+        Weight of a linear bicoherence: a failure to reject on a finite record
+        (few averaged segments on 1000 samples) is half the evidence of a
+        rejection (9eae956).
+    yamashita_mv_weight : float
+        Weight of Yamashita's test on OP-MV, times its trust: a measured valve
+        position sees the stuck valve directly (9eae956).
+    yamashita_pv_weight : float
+        Weight on OP-PV, times its trust: the process lag both hides and fakes
+        stuck patterns (noise on a lagging PV gives rho3 ~ 0.5 on healthy loops;
+        873e091).
+    direct_weight : float
+        Weight of a direct observation of the fault (:data:`DIRECT_TESTS` and
+        the stuck valve): two tests' worth, so one reaches ``stiction_score``
+        (9eae956, 0a14565).
+    ramp_samples, ramp_travel : int, float
+        An episode whose stuck phase lasts at least ``ramp_samples`` with OP
+        travelling at least ``ramp_travel`` % is a direct reading of stiction
+        (an ISA ramp test in the record) and counts as a direct test (bd8b79f).
+    follows_correlation : float
+        With the valve position frozen while OP travels, PV "follows OP" (so
+        the position transmitter, not the valve, is dead) where
+        |corr(OP, PV)| exceeds this (0a14565; set with the rule).
+    level_min_crossings : int
+        ACF zero crossings that judge a level loop's oscillation (the detector's
+        default 5 elsewhere): behind an integrator a sticky valve's cycle is
+        slow (two integrators in the loop), and 4 judge it from about 2.3
+        cycles (6e0a0b7, measured on the level sweep: sticky loops found
+        62 -> 68, no false alarm).
+    level_jump_bands : float
+        Slip size (hold band widths) a level loop's held slope (the w-sample
+        mean of dPV/dt) must change by; the detector's default is 2. Measured at
+        1.5: sticky level loops found 79 -> 91 of 120 on the level sweep and
+        61 -> 79 of 128 on the development set (bench_isdb --suite dev_level),
+        no false alarm among their 144 and 96 healthy loops. Not on PV itself:
+        there the crest of a slow sinusoidal swing then passes for a hold and a
+        slip (sinusoid sweep: 1 false alarm, 6 more inconclusive).
+    slope_windows_per_cycle : float
+        A level loop's dPV/dt is averaged over its cycle (the regular
+        oscillation's period, else the slow swing's) divided by this, at least
+        ``min_slope_window`` samples: a held flow shows as a held slope once
+        the window smooths the noise, and a slip still shows within a tenth of
+        the cycle (6e0a0b7: the slope window a tenth of the swing).
+    min_slope_window : int
+        Smallest such window, samples (a 3-sample mean: the least smoothing
+        that still differs from dPV/dt itself; 6e0a0b7).
+    no_period_slope_window : int
+        Samples over which dPV/dt of a level loop is averaged when neither a
+        regular oscillation nor a slow swing gives a period: the valve's held
+        flow shows as a held slope only once the slope's noise
+        (sqrt(2) sigma_pv / w) is well below the steps a slip makes (measured on
+        the level sweep, bench_isdb --suite sweep_level: sticky loops found 37
+        at 5 samples, 45 at 15, 49 at 20, 52 at 30 -- where a sinusoidal load's
+        crest first passes for a held slope: 1 false alarm).
+    min_samples : int
+        Jointly finite PV and OP samples below which the loop is not analysed
+        (the tests need cycles; set with the rule, 9eae956).
+    min_frozen_samples : int
+        Jointly finite samples on which an unusable record is still checked for
+        PV frozen while OP travels (9eae956).
+    min_mv_samples : int
+        Finite MV samples for Yamashita's test to run on OP-MV rather than
+        OP-PV (Yamashita's own minimum record; 9eae956).
+    band_floor, band_around_fundamental : float, (float, float)
+        Without a bicoherence band the quantification filters OP and PV in
+        ``[max(band_floor, lo f0), min(0.5, hi f0)]``: 0.004 cycles/sample is
+        Choudhury's lower Wiener-filter boundary (thesis 4.5.1 step 2), half to
+        twice the fundamental holds the cycle and drops its harmonics (9eae956).
+    refine_min_j_ratio : float
+        The Hammerstein identification (run for every oscillating loop, or one
+        with stuck-then-slip episodes) replaces the ellipse/cluster S only
+        where it also finds the slip, J >= this share of its
+        S: a fit that settles on J ~ 0 has fallen into the dead-band-like
+        local minimum (a wrong, near-pure-delay process), where neither its S
+        nor its J is credible; records with gaps keep the ellipse S (see
+        :func:`engine.diagnose.diagnose`). Measured on 60 simulated slow FOPDT and
+        second-order loops: median |S error| 24 % (ellipse/cluster) -> 14 %,
+        within 20 % on 38 instead of 5; on the 10 thesis Table 4.5/4.6 cases
+        median 4 % -> 0.2 %, every case within 1 %.
+    model_check : bool
+        Run the model check (Hammerstein fit, J, causes of misfit).
+    compensation : bool
+        Run the compensation advice.
+    """
+
+    stiction_score: float = 1.5
+    min_stiction_tests: int = 2
+    no_stiction_score: float = -1.0
+    witness_weight: float = 0.75
+    min_episodes: int = 2
+    min_coverage: float = 0.05
+    min_stuck_share: float = 0.05
+    max_saturation: float = 0.15
+    model_slip_vote: str = "gated"
+    model_slip_min_gain: float = 0.15
+    model_slip_weight: float = 1.0
+    proportional_phase: float = 45.0
+    pi_phase_range: tuple[float, float] = (-100.0, 15.0)
+    horch_gate: bool = True
+    horch_odd_weight: float = 1.0
+    horch_even_weight: float = 1.0
+    bicoherence_weight: float = 1.0
+    linear_bicoherence_weight: float = 0.5
+    yamashita_mv_weight: float = 2.0
+    yamashita_pv_weight: float = 0.5
+    direct_weight: float = 2.0
+    ramp_samples: int = 60
+    ramp_travel: float = 0.5
+    follows_correlation: float = 0.5
+    level_min_crossings: int = 4
+    level_jump_bands: float = 1.5
+    slope_windows_per_cycle: float = 10.0
+    min_slope_window: int = 3
+    no_period_slope_window: int = 20
+    min_samples: int = 50
+    min_frozen_samples: int = 20
+    min_mv_samples: int = 50
+    band_floor: float = 0.004
+    band_around_fundamental: tuple[float, float] = (0.5, 2.0)
+    refine_min_j_ratio: float = 0.2
+    model_check: bool = True
+    compensation: bool = True
+
+
+@dataclass(frozen=True)
+class Evidence:
+    """One row of the evidence table.
+
+    Attributes
+    ----------
+    test : str
+        Test name.
+    value : float
+        Its figure (NaN when not computed).
+    threshold : float
+        The figure's decision threshold (stiction side).
+    says : str
+        "stiction", "no_stiction" or "n/a".
+    weight : float
+        Weight of its vote in :func:`engine.diagnose.decide`.
+    reason : str
+        What the figure means here.
+    agrees : bool
+        Whether ``says`` matches the final verdict (n/a never agrees).
+    """
+
+    test: str
+    value: float
+    threshold: float
+    says: str
+    weight: float
+    reason: str
+    agrees: bool = False
+
+
+def _vote(test: str, says: str, value: float, threshold: float, weight: float, reason: str) -> Evidence:
+    return Evidence(test, float(value), float(threshold), says, float(weight), reason)
+
+
+def bicoherence_evidence(bic: BicoherenceResult, *, integrating: bool, cfg: DiagnoseConfig) -> Evidence:
+    """The bicoherence row: nonlinear control error says stiction, linear says no.
+
+    Notes
+    -----
+    Choudhury, Shah and Thornhill (2004) call a record nonlinear when NGI > 0
+    and NLI > 0 (thesis 4.5.1 step 1: quadratic phase coupling). Two parts of
+    the rule are not theirs (see :func:`engine.bicoherence.bicoherence_test`):
+    both indices are referred to the estimator's chi-squared null (Hinich
+    1982) rather than the printed thresholds, and a record is also called
+    nonlinear when the fundamental is phase-locked to its third harmonic (the
+    tricoherence test of this engine: a half-wave-symmetric stiction cycle has
+    odd harmonics only, so a zero bispectrum). The row names which part fired.
+    """
+    if bic.quadratic:
+        rule = "quadratic phase coupling, NGI > 0 and NLI > 0 against the chi-squared null " \
+               "(Choudhury et al. 2004, nulls after Hinich 1982)"
+    elif bic.cubic:
+        rule = (f"f0 phase-locked to 3 f0 (tricoherence {bic.harmonic_coupling:.3f} > "
+                f"{bic.harmonic_threshold:.3f}; LoopScope's test for half-wave-symmetric cycles, "
+                "not Choudhury et al. 2004's)")
+    else:
+        rule = "neither the quadratic test (Choudhury et al. 2004) nor the 3 f0 coupling test fires"
+    why = (f"NGI {bic.ngi:.3f}, NLI {bic.nli:.3f}: control error is "
+           f"{'nonlinear' if bic.nonlinear else 'linear'} ({rule})")
+    says = "stiction" if bic.nonlinear else "no_stiction"
+    if integrating and not bic.nonlinear:
+        # Behind an integrator a sticky valve's cycle is a symmetric triangle,
+        # whose bicoherence vanishes as a sine's does (measured on the level
+        # sweep: NLI median -0.22 for sticky and healthy loops alike).
+        says = "n/a"
+        why += "; but a level loop's stiction cycle is symmetric, so linear is no evidence against it"
+    weight = cfg.bicoherence_weight if bic.nonlinear else cfg.linear_bicoherence_weight
+    return _vote("bicoherence", says, bic.nli, bic.nli_threshold, weight, why)
+
+
+def yamashita_evidence(yam: YamashitaResult, *, oscillating: bool, cfg: DiagnoseConfig) -> Evidence | None:
+    """Yamashita's rho3 (thesis eq. 4.9) against the result's own threshold.
+
+    On OP-PV the stuck pattern is also made by process lag: it counts only for
+    an oscillating loop (thesis 4.4.1: detection in oscillating loops), and a
+    low rho3 there is no evidence against stiction (process lag keeps PV moving
+    while the valve is stuck, hiding the pattern). None where it does not count.
+    """
+    if yam.pair == "op-pv" and not oscillating:
+        return None
+    rho3 = float(yam.rho3)
+    trust = float(yam.trust) if np.isfinite(yam.trust) else 1.0
+    weight = (cfg.yamashita_mv_weight if yam.pair == "op-mv" else cfg.yamashita_pv_weight) * trust
+    says = "n/a" if not np.isfinite(rho3) else ("stiction" if rho3 > yam.threshold else "no_stiction")
+    if yam.pair == "op-pv" and says == "no_stiction":
+        says = "n/a"
+    return _vote("yamashita", says, rho3, yam.threshold, weight,
+                 f"rho3 = {rho3:.3f} on {yam.pair} (stuck-pattern share; > {yam.threshold:g} stiction)")
+
+
+def horch_evidence(d: Discrimination, cfg: DiagnoseConfig) -> Evidence:
+    """Horch (1999): odd OP-PV cross-correlation says stiction, even says no."""
+    weight = {"stiction": cfg.horch_odd_weight, "no_stiction": cfg.horch_even_weight}.get(d.says, 1.0)
+    return _vote("horch_xcorr", d.says, d.value, d.threshold[1], weight, d.reason)
+
+
+def shape_evidence(test: str, d: Discrimination) -> Evidence:
+    """A shape discriminator's own vote at unit weight: area_ratio (Singhal &
+    Salsbury 2005), curve_fit_index (Rossi & Scali 2005), op_curve_fit (He et
+    al. 2007), level_curve_fit and level_kink_kurtosis (integrating loops)."""
+    return _vote(test, d.says, d.value, d.threshold[1], 1.0, d.reason)
+
+
+def stickslip_mv_evidence(ss_mv: StickSlipResult, cfg: DiagnoseConfig) -> Evidence:
+    """Episodes of the measured valve position: a direct observation of the valve."""
+    if ss_mv.count >= cfg.min_episodes:
+        says = "stiction"
+    elif ss_mv.count == 0 and not ss_mv.pv_frozen and ss_mv.op_travel_total > 0:
+        says = "no_stiction"
+    else:
+        says = "n/a"
+    return _vote("stickslip_mv", says, ss_mv.count, cfg.min_episodes, cfg.direct_weight,
+                 "valve position: " + ss_mv.reason)
+
+
+def _stuck_samples(episodes: Iterable[Episode]) -> int:
+    return sum(ep.stop - ep.start + 1 for ep in episodes)
+
+
+def stickslip_evidence(ss: StickSlipResult, *, oscillating: bool, period: float, n: int,
+                       sine_pv: bool, cfg: DiagnoseConfig) -> Evidence:
+    """Stuck-then-slip episodes on PV: ``min_episodes`` or more say stiction
+    unless the coverage gates call them chance holds.
+
+    Parameters
+    ----------
+    ss : StickSlipResult
+        Episodes on PV (on dPV/dt for a level loop), PV not frozen.
+    oscillating, period : bool, float
+        The oscillation test's finding and period (samples).
+    n : int
+        Samples of the record.
+    sine_pv : bool
+        A level loop whose PV half cycles are sinusoidal (level_curve_fit says
+        no_stiction): the "holds" of dPV/dt are the crests of a sinusoidal slope.
+    cfg : DiagnoseConfig
+    """
+    says = "stiction" if ss.count >= cfg.min_episodes else "n/a"
+    why = ss.reason
+    if says == "stiction" and oscillating and np.isfinite(period) and period > 0:
+        # A sticky valve that drives the cycle sticks at (nearly) every
+        # reversal; a handful of episodes among hundreds of half cycles is
+        # chance, not the cause of this oscillation.
+        coverage = ss.count / (2.0 * n / period)
+        if coverage < cfg.min_coverage:
+            says = "n/a"
+            why += (f"; but only {coverage:.1%} of the {2.0 * n / period:.0f} half cycles "
+                    "show one: not what drives this oscillation")
+    elif says == "stiction" and not oscillating:
+        # Without a limit cycle a sticky valve shows itself by holding PV
+        # while OP winds up through S, for a visible share of the record;
+        # brief holds covering a sliver of it are chance coincidences of
+        # noise and small loads with OP's wander, not a valve that sticks.
+        stuck = _stuck_samples(ss.episodes) / float(max(n, 1))
+        if stuck < cfg.min_stuck_share:
+            says = "n/a"
+            why += (f"; but PV holds in them for only {stuck:.1%} of the record (a sticky valve "
+                    f"without a limit cycle is stuck for >= {cfg.min_stuck_share:.0%}): chance holds")
+    if says == "stiction" and sine_pv:
+        # Holds of dPV/dt claim a piecewise-linear PV; where PV's half cycles
+        # are sinusoidal the "holds" are the rounded crests of a sinusoidal
+        # slope, not a valve holding its flow (measured: linear level loops
+        # under sinusoidal loads).
+        says = "n/a"
+        why += "; but PV's half cycles are sinusoidal, not ramps: the holds are crests of the slope"
+    return _vote("stickslip", says, ss.count, cfg.min_episodes, 1.0, why)
+
+
+def stickslip_ramp_evidence(ss: StickSlipResult, *, sine_pv: bool, cfg: DiagnoseConfig) -> Evidence | None:
+    """A long, clean ramp of OP with PV frozen, then a jump the way OP pushed:
+    the ISA ramp test (thesis 3.5.2) read off the record. None without one.
+
+    Read on the samples themselves only: on block means a slow swing's crest
+    can pass for a frozen PV.
+    """
+    if sine_pv or ss.scale != 1:
+        return None
+    ramps = [ep for ep in ss.episodes if ep.stop - ep.start + 1 >= cfg.ramp_samples
+             and abs(ep.op_travel) >= cfg.ramp_travel]
+    if not ramps:
+        return None
+    longest = max(ramps, key=lambda ep: ep.stop - ep.start)
+    return _vote("stickslip_ramp", "stiction", abs(longest.op_travel), cfg.ramp_travel, cfg.direct_weight,
+                 f"OP ramped {longest.op_travel:+.3g} % over {longest.stop - longest.start + 1} "
+                 f"samples while PV held, then PV jumped {longest.pv_jump:+.3g}")
+
+
+def model_slip_evidence(mc: ModelCheck, *, ctrl_phase: float, cfg: DiagnoseConfig) -> Evidence | None:
+    """The model check keeps a slip jump J > 0: a valve model with a jump
+    predicts the held-out PV better by more than its extra parameter costs
+    (Jelali 2008 style Hammerstein check). One-sided: a load that also improves
+    the fit does not clear the valve (both can coexist). None where it does not vote.
+    """
+    slip = [f for f in mc.findings if f.cause == "slip_jump" and f.gain >= cfg.model_slip_min_gain]
+    fast_cycle = bool(np.isfinite(ctrl_phase) and abs(ctrl_phase) < cfg.proportional_phase)
+    if not slip or cfg.model_slip_vote == "off" or (cfg.model_slip_vote == "gated" and fast_cycle):
+        return None
+    f = slip[0]
+    return _vote("model_slip_jump", "stiction", f.gain, 0.0, cfg.model_slip_weight,
+                 f"model check: {f.evidence} (held-out gain {f.gain:.2f})".strip())
+
+
+def valve_stuck_evidence(ss_mv: StickSlipResult, cfg: DiagnoseConfig) -> Evidence:
+    """The measured valve position never moves while OP travels and PV does
+    not follow OP: the valve itself is stuck (a bench test could not say it
+    more directly)."""
+    reason = ("the valve is stuck: its measured position never moves while OP travels "
+              f"{ss_mv.op_travel_total:.3g} % and PV does not follow")
+    return _vote("valve_stuck", "stiction", ss_mv.op_travel_total, 0.0, cfg.direct_weight, reason)
+
+
+def silence_saturated(evidence: list[Evidence], saturation_share: float, cfg: DiagnoseConfig) -> list[Evidence]:
+    """The shape tests' stiction votes set to n/a where OP sits at a limit for
+    ``max_saturation`` of the record or more: OP clipped at its limits is itself
+    a relay in the loop, squaring the cycle and coupling its harmonics as a
+    sticky valve does (measured: unstable simulated loops clip 21-29 % of the
+    time, sticky ones at most 7 %)."""
+    if not (np.isfinite(saturation_share) and saturation_share >= cfg.max_saturation):
+        return evidence
+    note = (f"; but OP sits at a limit for {saturation_share:.0%} of the record: the clipping "
+            "makes this shape, so it does not single out the valve")
+    return [replace(x, says="n/a", reason=x.reason + note)
+            if x.test in SHAPE_TESTS and x.says == "stiction" else x for x in evidence]
