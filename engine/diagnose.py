@@ -526,6 +526,36 @@ def _refine_size(loop: Loop, op: np.ndarray, pv: np.ndarray, S: float, S_source:
     return S, S_source, hf
 
 
+def _size(loop: Loop, op: np.ndarray, pv: np.ndarray, t: _Tests, ev: list[Evidence], cfg: DiagnoseConfig,
+          failures: dict[str, str]) -> tuple[float, str, HammersteinFit | None]:
+    """S, where it comes from, and the identification that refined it (run
+    before the model check, whose baseline starts from the band it measured)."""
+    S, S_source = _initial_size(t, ev)
+    if t.maybe_sticky and np.isfinite(S) and S > 0 and not t.pv_frozen:
+        return _refine_size(loop, op, pv, S, S_source, cfg, failures)
+    return S, S_source, None
+
+
+def _advice(loop: Loop, op: np.ndarray, pv: np.ndarray, sticky: bool, S: float, hf: HammersteinFit | None,
+            mc: ModelCheck | None, pv_frozen: bool, cfg: DiagnoseConfig,
+            failures: dict[str, str]) -> tuple[float, CompensationAdvice | None]:
+    """J and, for a sticky valve, the compensation advice. A sticky valve's
+    slip jump J comes from the identification; its process model is also the
+    one the advice simulates."""
+    J = float(mc.J) if mc is not None else float("nan")
+    if not sticky:
+        return J, None
+    if hf is None and np.isfinite(S) and S > 0 and not pv_frozen:
+        # S came from the model check alone: identify around it now
+        hf = _run(failures, "identification", identify_hammerstein, op, pv, loop.ts, S0=S)
+    fit: ModelCheck | HammersteinFit | None = mc
+    if hf is not None and np.isfinite(hf.J):
+        J, fit = float(hf.J), hf
+    if not (cfg.compensation and np.isfinite(S) and S > 0):
+        return J, None
+    return J, _run(failures, "compensation", advise, loop, fit, S=S, J=J if np.isfinite(J) else None)
+
+
 def _valve_stuck(t: _Tests, op: np.ndarray, pv: np.ndarray, cfg: DiagnoseConfig,
                  warnings: list[str]) -> Evidence | None:
     """The measured valve position never moves while OP travels: the valve is
@@ -637,35 +667,16 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None) -> LoopDiagnosis:
     if t.ss is not None and t.pv_frozen:
         warnings.append(t.ss.reason)
 
-    S, S_source = _initial_size(t, ev)
-    hf = None
-    if t.maybe_sticky and np.isfinite(S) and S > 0 and not t.pv_frozen:
-        # before the model check, whose baseline starts from the band the fit measured
-        S, S_source, hf = _refine_size(loop, op, pv, S, S_source, cfg, failures)
-    mc = None
-    if cfg.model_check and t.maybe_sticky and not t.pv_frozen:
-        mc = _run(failures, "model_check", check_model, loop, S if np.isfinite(S) else 0.0)
-    J = float(mc.J) if mc is not None else float("nan")
+    S, S_source, hf = _size(loop, op, pv, t, ev, cfg, failures)
+    mc = (_run(failures, "model_check", check_model, loop, S if np.isfinite(S) else 0.0)
+          if cfg.model_check and t.maybe_sticky and not t.pv_frozen else None)
     if mc is not None and not np.isfinite(S) and np.isfinite(mc.S):
         S, S_source = float(mc.S), "model_check"
     slip = evi.model_slip_evidence(mc, ctrl_phase=t.ctrl_phase, cfg=cfg) if mc is not None else None
     ev += [x for x in (slip, _valve_stuck(t, op, pv, cfg, warnings)) if x is not None]
 
-    state = LoopState(t.oscillating, t.pv_frozen, t.swing, failures.get("oscillation", ""))
-    dec = decide(tuple(ev), cfg, state)
-    sticky = dec.verdict == "stiction"
-    if sticky and hf is None and np.isfinite(S) and S > 0 and not t.pv_frozen:
-        # S came from the model check alone: identify around it now
-        hf = _run(failures, "identification", identify_hammerstein, op, pv, loop.ts, S0=S)
-    # A sticky valve's slip jump J comes from the identification; its process
-    # model is also the one the compensation advice simulates.
-    fit: ModelCheck | HammersteinFit | None = mc
-    if sticky and hf is not None and np.isfinite(hf.J):
-        J, fit = float(hf.J), hf
-    comp = None
-    if cfg.compensation and sticky and np.isfinite(S) and S > 0:
-        comp = _run(failures, "compensation", advise, loop, fit, S=S, J=J if np.isfinite(J) else None)
-
+    dec = decide(tuple(ev), cfg, LoopState(t.oscillating, t.pv_frozen, t.swing, failures.get("oscillation", "")))
+    J, comp = _advice(loop, op, pv, dec.verdict == "stiction", S, hf, mc, t.pv_frozen, cfg, failures)
     return LoopDiagnosis(loop=loop, verdict=dec.verdict, cause=_cause(dec.verdict, t.oscillating, mc,
                                                                        t.ctrl_phase, cfg),
                          reason=_with_failures(dec.reason, dec.verdict, failures), score=dec.score,
