@@ -108,7 +108,7 @@ class DiagnoseConfig:
         The slip-jump finding votes only where its held-out gain reaches this
         (measured: a linear FOPDT loop under a 200 s sinusoidal load gained
         0.11 from a fitted jump; the ISDB sticky loops' slip findings gain
-        0.30-0.69).
+        0.30-0.69; eb7843d).
     model_slip_weight : float
         Weight of the slip-jump finding: one test's vote (42166d0).
     proportional_phase : float
@@ -128,7 +128,7 @@ class DiagnoseConfig:
         cross-correlation is then odd whatever the cause. Measured: without the
         gate the test calls external sinusoids on the thesis loop odd and more
         simulated disturbance loops end inconclusive; on ISDB the gate costs
-        nothing (bench_isdb).
+        nothing (bench_isdb; e91af79).
     horch_odd_weight, horch_even_weight : float
         Weights of Horch's "stiction" and "no_stiction" votes.
     bicoherence_weight : float
@@ -147,7 +147,7 @@ class DiagnoseConfig:
     direct_weight : float
         Weight of a direct observation of the fault (:data:`DIRECT_TESTS` and
         the stuck valve): two tests' worth, so one reaches ``stiction_score``
-        (9eae956, 0a14565).
+        (stickslip_mv 9eae956, stickslip_ramp bd8b79f, valve_stuck 30fb5b6).
     ramp_samples, ramp_travel : int, float
         An episode whose stuck phase lasts at least ``ramp_samples`` with OP
         travelling at least ``ramp_travel`` % is a direct reading of stiction
@@ -161,13 +161,13 @@ class DiagnoseConfig:
         default 5 elsewhere): behind an integrator a sticky valve's cycle is
         slow (two integrators in the loop), and 4 judge it from about 2.3
         cycles (6e0a0b7, measured on the level sweep: sticky loops found
-        62 -> 68, no false alarm).
+        62 -> 68, no false alarm; named in 0cef09b).
     level_jump_bands : float
         Slip size (hold band widths) a level loop's held slope (the w-sample
         mean of dPV/dt) must change by; the detector's default is 2. Measured at
         1.5: sticky level loops found 79 -> 91 of 120 on the level sweep and
         61 -> 79 of 128 on the development set (bench_isdb --suite dev_level),
-        no false alarm among their 144 and 96 healthy loops. Not on PV itself:
+        no false alarm among their 144 and 96 healthy loops (e852e71). Not on PV itself:
         there the crest of a slow sinusoidal swing then passes for a hold and a
         slip (sinusoid sweep: 1 false alarm, 6 more inconclusive).
     slope_windows_per_cycle : float
@@ -186,7 +186,7 @@ class DiagnoseConfig:
         (sqrt(2) sigma_pv / w) is well below the steps a slip makes (measured on
         the level sweep, bench_isdb --suite sweep_level: sticky loops found 37
         at 5 samples, 45 at 15, 49 at 20, 52 at 30 -- where a sinusoidal load's
-        crest first passes for a held slope: 1 false alarm).
+        crest first passes for a held slope: 1 false alarm; 7240da7).
     min_samples : int
         Jointly finite PV and OP samples below which the loop is not analysed
         (the tests need cycles; set with the rule, 9eae956).
@@ -211,7 +211,7 @@ class DiagnoseConfig:
         :func:`engine.diagnose.diagnose`). Measured on 60 simulated slow FOPDT and
         second-order loops: median |S error| 24 % (ellipse/cluster) -> 14 %,
         within 20 % on 38 instead of 5; on the 10 thesis Table 4.5/4.6 cases
-        median 4 % -> 0.2 %, every case within 1 %.
+        median 4 % -> 0.2 %, every case within 1 % (4a32671).
     model_check : bool
         Run the model check (Hammerstein fit, J, causes of misfit).
     compensation : bool
@@ -307,8 +307,8 @@ def bicoherence_evidence(bic: BicoherenceResult, *, integrating: bool, cfg: Diag
     odd harmonics only, so a zero bispectrum). The row names which part fired.
     """
     if bic.quadratic:
-        rule = "quadratic phase coupling, NGI > 0 and NLI > 0 against the chi-squared null " \
-               "(Choudhury et al. 2004, nulls after Hinich 1982)"
+        rule = ("quadratic phase coupling, NGI > 0 and NLI > 0 against the chi-squared null "
+                "(Choudhury et al. 2004, nulls after Hinich 1982)")
     elif bic.cubic:
         rule = (f"f0 phase-locked to 3 f0 (tricoherence {bic.harmonic_coupling:.3f} > "
                 f"{bic.harmonic_threshold:.3f}; LoopScope's test for half-wave-symmetric cycles, "
