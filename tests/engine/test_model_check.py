@@ -2,9 +2,9 @@
 
 The loops come from a closed-loop generator written here, per sample in plain
 Python (independent of the code under test): PI controller in velocity form,
-a Kano valve written here from the thesis's description (section 3.4.3, Kano
-et al. 2004; not engine.valves, whose Choudhury kernel the check fits; one
-sample at a time, so the band may drift), an installed characteristic, a
+a Choudhury valve written here from the thesis's description (section 3.4.2,
+eq. 3.4; not engine.valves' kernel, the one the check fits; one sample at a
+time, so the band may drift), an installed characteristic, a
 process (FOPDT, the thesis's
 G(z) = (1.45z - 1)/(z^4 - 0.8z^3), or an integrator), a sinusoidal load,
 measurement noise, quantization and historian compression. No MV is given to
@@ -43,63 +43,67 @@ TUNINGS = {
 }
 
 
-class KanoValve:
-    """Kano et al. (2004) stiction model as the thesis describes it (3.4.3, eq. 3.5).
+class ChoudhuryValve:
+    """Choudhury et al. (2005) stiction model as the thesis describes it (3.4.2, eq. 3.4).
 
-    States: moving (``stp = 0``) or resting (``stp = 1``); ``u_S`` the input
-    when the valve last came to rest; ``d = +-1`` the direction of the kinetic
-    friction (of the last movement). A moving valve comes to rest when it stops
-    or reverses (``du(t) du(t-1) <= 0``), remembering ``u_S = u(t-1)``. A resting
-    valve moves again when the input overcomes the maximum static friction
-    against its last direction (``-d (u - u_S) > S = fS + fD``: it reverses) or
-    friction along it (``d (u - u_S) > J = fS - fD``); moving, ``y = u - d (S - J) / 2``.
-    Starts at rest at ``u0`` as if it had last moved up.
+    The input x is clipped to 0-100 %. Where the sign of its slope changes
+    (+1 <-> -1, or to or from 0) or stays 0, the valve holds; a moving valve
+    that meets one sticks and keeps the input it stuck at, ``x_ss``, "in memory
+    until the valve gets stuck again", with the direction it last moved. A
+    stuck valve slips when the cumulative change ``x - x_ss`` exceeds S against
+    that direction (it reverses) or J along it (it restarts); moving, it
+    follows ``y = x - sign(slope) (S - J) / 2``, its slope the slip's direction
+    from the slip on. Starts stuck at ``x0``.
     """
 
-    def __init__(self, u0: float) -> None:
-        self.y = self.u_prev = self.u_S = float(u0)
-        self.du_prev = 0.0
-        self.stp = 1
-        self.d = 1.0
+    def __init__(self, x0: float) -> None:
+        self.y = self.x_prev = self.x_ss = float(x0)
+        self.sign_prev = 0.0
+        self.stuck = True
+        self.d_last = 0.0
 
-    def step(self, u: float, S: float, J: float) -> float:
-        u = min(max(u, 0.0), 100.0)
-        du = u - self.u_prev
-        if self.stp == 0 and du * self.du_prev <= 0.0:
-            self.stp, self.u_S = 1, self.u_prev
-        if self.stp == 1:
-            if -self.d * (u - self.u_S) > S:
-                self.stp, self.d = 0, -self.d
-            elif self.d * (u - self.u_S) > J:
-                self.stp = 0
-        if self.stp == 0:
-            self.y = min(max(u - self.d * (S - J) / 2.0, 0.0), 100.0)
-        self.u_prev, self.du_prev = u, du
+    def step(self, x: float, S: float, J: float) -> float:
+        x = min(max(x, 0.0), 100.0)
+        sgn = float(np.sign(x - self.x_prev))
+        if sgn != self.sign_prev or sgn == 0.0:
+            if not self.stuck:
+                self.stuck, self.x_ss, self.d_last = True, self.x_prev, self.sign_prev
+        elif self.stuck:
+            dev = x - self.x_ss
+            reverses = self.d_last != 0.0 and dev * self.d_last < 0.0
+            if abs(dev) > (S if reverses else J):
+                # it slips the way the input pushed, and moves that way: an input
+                # slope against it at the next sample is a reversal (it sticks)
+                self.stuck, sgn = False, float(np.sign(dev))
+                self.y = min(max(x - sgn * (S - J) / 2.0, 0.0), 100.0)
+        else:
+            self.y = min(max(x - sgn * (S - J) / 2.0, 0.0), 100.0)
+        self.x_prev, self.sign_prev = x, sgn
         return self.y
 
 
 def test_the_generators_valve_sticks_and_slips_as_the_thesis_says():
-    """Thesis Fig. 3.18 on ramps of 0.5 % per sample with pauses (S = 6, J = 2,
-    fD = (S - J) / 2 = 2): moving, the valve follows 2 behind the input; after a
-    stop it restarts the same way once the input has gone J past u_S, and
+    """Thesis Fig. 3.1 on ramps of 0.5 % per sample with pauses (S = 6, J = 2):
+    moving, the valve follows (S - J) / 2 = 2 behind the input; after a stop it
+    restarts the same way once the input has gone J past where it stuck, and
     reverses once it has gone S back; each slip jumps J (plus the last step)."""
-    v = KanoValve(50.0)
+    v = ChoudhuryValve(50.0)
 
-    def ramp(u0: float, du: float, n: int) -> list[float]:
-        return [v.step(u0 + du * k, 6.0, 2.0) for k in range(1, n + 1)]
+    def ramp(x0: float, dx: float, n: int) -> list[float]:
+        return [v.step(x0 + dx * k, 6.0, 2.0) for k in range(1, n + 1)]
 
     first = ramp(50.0, 0.5, 10)                     # 50.5 .. 55 from rest at 50
-    assert first[:4] == [50.0] * 4                  # stuck while u - u_S <= J
-    assert first[-1] == pytest.approx(55.0 - 2.0)   # moving: u - fD
-    assert ramp(55.0, 0.0, 3) == [53.0] * 3         # the input stops: the valve rests, u_S = 55
-    again = ramp(55.0, 0.5, 6)                      # 55.5 .. 58: same direction
-    assert again[:4] == [53.0] * 4                  # until u - u_S > J (u = 57.5)
+    assert first[:4] == [50.0] * 4                  # stuck while x - x_ss <= J
+    assert first[-1] == pytest.approx(55.0 - 2.0)   # moving: x - (S - J) / 2
+    assert ramp(55.0, 0.0, 3) == [53.0] * 3         # the input stops: stuck at x_ss = 55
+    again = ramp(55.0, 0.5, 6)                      # 55.5 .. 58: the same direction
+    assert again[:4] == [53.0] * 4                  # until x - x_ss > J (x = 57.5)
     assert again[4] - 53.0 == pytest.approx(2.0 + 0.5)
-    ramp(58.0, 0.0, 2)                              # rest again at 56, u_S = 58
+    ramp(58.0, 0.0, 2)                              # stuck again at 56, x_ss = 58
     back = ramp(58.0, -0.5, 14)                     # 57.5 .. 51: a reversal
-    assert back[:12] == [56.0] * 12                 # needs u_S - u > S (u = 51.5)
+    assert back[:12] == [56.0] * 12                 # needs x_ss - x > S (x = 51.5)
     assert 56.0 - back[12] == pytest.approx(2.0 + 0.5)
-    assert back[13] == pytest.approx(51.0 + 2.0)    # moving down: u + fD
+    assert back[13] == pytest.approx(51.0 + 2.0)    # moving down: x + (S - J) / 2
 
 
 def _char(mv: float, kind: str) -> float:
@@ -141,7 +145,7 @@ def closed_loop(n: int = N, *, process: str = "fopdt", tuning: int = 0, S: float
                 dist_amp: float = 0.0, dist_period: float = 97.0, q: float = 0.0,
                 compress: str | None = None, E: float = 0.0, op0: float = 50.0,
                 warmup: int = 500) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Simulate PI + Kano valve + process; returns (op, pv, mv) after a warm-up."""
+    """Simulate PI + Choudhury valve + process; returns (op, pv, mv) after a warm-up."""
     num, den, delay = PROCESSES[process]
     Kc, Ti = TUNINGS[process][tuning]
     rng = np.random.default_rng(seed)
@@ -151,7 +155,7 @@ def closed_loop(n: int = N, *, process: str = "fopdt", tuning: int = 0, S: float
     u_hist = [0.0] * (delay + len(num) + 2)
     y_hist = [0.0] * len(den)
     op_prev, e_prev = op0, 0.0
-    valve = KanoValve(op0)
+    valve = ChoudhuryValve(op0)
     ops, pvs, mvs = np.empty(m), np.empty(m), np.empty(m)
     noise_v = noise * rng.standard_normal(m)
     for k in range(m):
