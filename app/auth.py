@@ -4,10 +4,14 @@ Tokens are random strings shown once; the database keeps only their SHA-256
 digest under a per-token id (the first 16 hex digits of the digest, used for
 the lookup), and the full digest is compared in constant time
 (:func:`hmac.compare_digest`). Two roles: ``admin`` (read and write) and
-``read-only`` (GET only). Failed authentications are counted per client IP in
-a sliding window; past the limit the client gets 429 before its token is even
-looked at, so guessing is slow. Tokens never reach a log: the access-log
-filter below redacts ``token=`` query values and the app never logs headers.
+``read-only`` (GET only). Failed authentications are counted in a sliding
+window per client address and per (address, credential): a credential that
+keeps failing gets 429 without being looked up again, and an address past the
+limit gets 429 instead of 401 for every credential that fails, but a valid
+token is always served, so one misconfigured client behind a reverse proxy
+(all clients share its address) locks out nobody else. Tokens never reach a
+log: the access-log filter below redacts ``token=`` query values and the app
+never logs headers.
 """
 
 from __future__ import annotations
@@ -113,7 +117,8 @@ class TokenService:
 
 
 class AuthFailureLimiter:
-    """At most ``limit`` failed authentications per client within ``window_s`` seconds."""
+    """At most ``limit`` failed authentications per key (an address, or an address and a
+    credential digest) within ``window_s`` seconds."""
 
     def __init__(self, limit: int, window_s: float) -> None:
         self.limit = limit
@@ -137,15 +142,24 @@ class AuthFailureLimiter:
                 return 0.0
             return max(0.0, q[0] + self.window_s - t)
 
+    #: Most keys kept; past it expired keys go, then the least recently failing half.
+    MAX_KEYS = 10000
+
     def fail(self, client: str) -> None:
         t = time.monotonic()
         with self._lock:
             q = self._fails.setdefault(client, deque())
             self._trim(q, t)
             q.append(t)
-            if len(self._fails) > 10000:  # bound memory under a spray of source addresses
-                for k in [k for k, v in self._fails.items() if not v][:5000]:
-                    del self._fails[k]
+            if len(self._fails) > self.MAX_KEYS:  # bound memory under a spray of addresses or credentials
+                for k, v in list(self._fails.items()):
+                    self._trim(v, t)
+                    if not v:
+                        del self._fails[k]
+                if len(self._fails) > self.MAX_KEYS:
+                    by_age = sorted(self._fails, key=lambda k: self._fails[k][-1])
+                    for k in by_age[: len(by_age) // 2]:
+                        del self._fails[k]
 
 
 _TOKEN_RE = re.compile(r"(token=)[^&\s\"']+", re.IGNORECASE)
@@ -175,29 +189,40 @@ def _client(request: Request) -> str:
     return request.client.host if request.client else "unknown"
 
 
+def _too_many(wait: float) -> HTTPException:
+    return HTTPException(status.HTTP_429_TOO_MANY_REQUESTS,
+                         detail="too many failed authentications from this address; retry later "
+                                "(a valid token is always accepted)",
+                         headers={"Retry-After": str(int(wait) + 1)})
+
+
 def _authenticate(request: Request) -> Principal:
     state = request.app.state
     limiter: AuthFailureLimiter = state.auth_limiter
     client = _client(request)
-    wait = limiter.blocked(client)
-    if wait > 0:
-        raise HTTPException(status.HTTP_429_TOO_MANY_REQUESTS,
-                            detail="too many failed authentications from this address; retry later",
-                            headers={"Retry-After": str(int(wait) + 1)})
     header = request.headers.get("authorization", "")
     scheme, _, token = header.partition(" ")
-    if scheme.lower() != "bearer" or not token.strip():
-        limiter.fail(client)
+    token = token.strip() if scheme.lower() == "bearer" else ""
+    # The credential's key: a digest (never the token itself), "" for a missing or other scheme.
+    credential = f"{client} {token_digest(token)[0] if token else ''}"
+    wait = limiter.blocked(credential)
+    if wait > 0:  # this very credential keeps failing: not even looked up again
+        raise _too_many(wait)
+    principal = state.tokens.check(token) if token else None
+    if principal is not None:
+        return principal  # a valid token is never refused, whatever else its address sent
+    wait = limiter.blocked(client)
+    if wait > 0:  # guessing from this address: told to wait (not counted: bounded memory)
+        raise _too_many(wait)
+    limiter.fail(credential)
+    limiter.fail(client)
+    if not token:
         raise HTTPException(status.HTTP_401_UNAUTHORIZED,
                             detail="missing bearer token: send 'Authorization: Bearer <token>' "
                                    "(create one with `loopscope token create`)",
                             headers={"WWW-Authenticate": "Bearer"})
-    principal = state.tokens.check(token.strip())
-    if principal is None:
-        limiter.fail(client)
-        raise HTTPException(status.HTTP_401_UNAUTHORIZED, detail="invalid or revoked token",
-                            headers={"WWW-Authenticate": 'Bearer error="invalid_token"'})
-    return principal
+    raise HTTPException(status.HTTP_401_UNAUTHORIZED, detail="invalid or revoked token",
+                        headers={"WWW-Authenticate": 'Bearer error="invalid_token"'})
 
 
 def require_reader(request: Request) -> Principal:

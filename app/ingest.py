@@ -50,6 +50,7 @@ __all__ = [
     "loop_from_series",
     "loop_type_from_tag",
     "parse_mapping",
+    "check_loop_name",
 ]
 
 #: Signal roles of a loop, in report order.
@@ -235,6 +236,16 @@ def _sniff(src: Any, label: str) -> _Dialect:
     body = [ln for ln in lines[skip + 1: skip + 21] if ln.strip()]
     if len(head) > MAX_HEADER_BYTES and body:
         body = body[:-1]  # the last line read may be cut
+    try:
+        return _sniff_columns(lines, skip, body, notes, encoding, label)
+    except csv.Error as exc:  # e.g. a field over csv.field_size_limit() (131,072 characters)
+        raise IngestError(f"file {label!r}: the header or first rows cannot be split into columns ({exc}); "
+                          "this is not a CSV export with one header row (t or timestamp, sp, pv, op)") from None
+
+
+def _sniff_columns(lines: list[str], skip: int, body: list[str], notes: list[str], encoding: str,
+                   label: str) -> _Dialect:
+    """The delimiter, header and decimal mark of the header line ``lines[skip]`` and the ``body`` rows."""
     best: tuple[float, str] | None = None
     for sep in (",", ";", "\t", "|"):
         hdr = next(csv.reader([lines[skip]], delimiter=sep))
@@ -516,6 +527,7 @@ def loop_from_series(
     engine.errors.InputError
         No PV or OP, or too few samples.
     """
+    check_loop_name(name)
     out_notes = list(notes)
     if loop_type is None:
         loop_type, tag_note = loop_type_from_tag(name)
@@ -601,6 +613,43 @@ def loop_from_series(
                 loop_type=loop_type, t0=t0, notes=tuple(dict.fromkeys(out_notes)))
 
 
+# --------------------------------------------------------------------------- loop names
+
+#: Longest loop name (the database column's width).
+MAX_LOOP_NAME = 200
+_CONTROL = re.compile(r"[\x00-\x1f\x7f]")
+
+
+def check_loop_name(name: str) -> None:
+    """Refuse a loop name that no URL can address.
+
+    Any tag text is a loop name (slashes, quotes, markup and non-ASCII included:
+    the service encodes it into one path segment), except: an empty name, a
+    ``.`` or ``..`` segment between slashes (clients and proxies resolve those
+    as directories), control characters (NUL ends strings in C libraries and
+    databases) and more than :data:`MAX_LOOP_NAME` characters.
+
+    Raises
+    ------
+    engine.errors.InputError
+        The message names the loop and says how to rename it.
+    """
+    fix = ("rename the tag in the export, or name the loop with a mapping "
+           "'{\"NEWNAME\": {\"pv\": \"<pv column>\", \"op\": \"<op column>\"}}' (CLI --map, API field mapping)")
+    shown = repr(name[:60]) + ("..." if len(name) > 60 else "")
+    if not name.strip():
+        why = "is empty"
+    elif _CONTROL.search(name):
+        why = "holds a control character"
+    elif any(part in (".", "..") for part in name.split("/")):
+        why = "has a '.' or '..' part between slashes, which URLs resolve as directories"
+    elif len(name) > MAX_LOOP_NAME:
+        why = f"is longer than {MAX_LOOP_NAME} characters ({len(name)})"
+    else:
+        return
+    raise InputError(f"loop name {shown} {why}; {fix}")
+
+
 # --------------------------------------------------------------------------- mapping
 
 
@@ -624,12 +673,18 @@ def parse_mapping(mapping: str | Mapping[str, Any] | None) -> dict[str, Any] | N
         except json.JSONDecodeError as exc:
             raise IngestError(f"mapping is not valid JSON ({exc.msg}); write it as "
                               "'{\"op\": \"FIC101.MV\", \"pv\": \"FIC101.PV\"}'") from None
+        except RecursionError:  # the C decoder's depth guard: a hostile, not a plant, mapping
+            raise IngestError("mapping nests too deeply; write it as role -> column, or "
+                              "{TAG: {role: column}} for several loops") from None
     if not isinstance(mapping, Mapping):
         raise IngestError(f"mapping must be a JSON object of role -> column, got {type(mapping).__name__}")
     out: dict[str, Any] = {}
     for key, val in mapping.items():
         k = str(key).strip().lower()
         if isinstance(val, Mapping):
+            if any(isinstance(v, Mapping | list) for v in val.values()):
+                raise IngestError(f"mapping: {str(key)[:60]!r} nests too deeply; a loop's entry is "
+                                  "{role: column}, e.g. {\"FIC101\": {\"pv\": \"FIC101.PV\"}}")
             sub = parse_mapping(val)
             if sub:
                 out[str(key)] = sub
@@ -1235,6 +1290,12 @@ def read_pi_webapi(json_obj: Mapping[str, Any] | str | bytes, tag_roles: Mapping
             json_obj = json.loads(json_obj)
         except json.JSONDecodeError as exc:
             raise IngestError(f"PI Web API response is not valid JSON ({exc.msg})") from None
+        except RecursionError:
+            raise IngestError("PI Web API response nests too deeply to be a streamsets/recorded body; "
+                              "send {\"Items\": [{\"Name\": ..., \"Items\": [...]}]}") from None
+        except ValueError as exc:  # an integer of more than 4300 digits
+            raise IngestError(f"PI Web API response holds a Value that is no float ({str(exc)[:80]}); "
+                              "send values as JSON numbers within the double range") from None
     if not isinstance(json_obj, Mapping) or not isinstance(json_obj.get("Items"), list):
         raise IngestError("PI Web API response has no 'Items' list; query streamsets/recorded")
     roles = {}
@@ -1253,13 +1314,22 @@ def read_pi_webapi(json_obj: Mapping[str, Any] | str | bytes, tag_roles: Mapping
         if key is None:
             continue
         role = roles[key]
-        items = stream.get("Items") or []
+        items = stream.get("Items")
+        if items is None:
+            items = []
+        if not isinstance(items, list):
+            raise IngestError(f"PI stream {key!r}: 'Items' must be a list of {{Timestamp, Value, Good}} objects, "
+                              f"got {type(items).__name__}; send the streamsets/recorded response as-is")
         stamps = [str(it.get("Timestamp", "")) for it in items if isinstance(it, Mapping)]
         vals = np.full(len(stamps), np.nan)
         n_bad = 0
         for k, it in enumerate(x for x in items if isinstance(x, Mapping)):
             v = it.get("Value")
             good = it.get("Good", True) is not False
+            if isinstance(v, int) and not isinstance(v, bool) and abs(v) > 1e300:
+                raise IngestError(f"PI stream {key!r}: Value {str(v)[:20]}... ({len(str(v))} digits) at "
+                                  f"{str(it.get('Timestamp', ''))[:40]!r} is beyond the double range; send "
+                                  "the tag's values as they are archived")
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not good or not np.isfinite(v):
                 n_bad += 1
                 continue

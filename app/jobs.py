@@ -38,6 +38,7 @@ __all__ = [
     "analyse_loop",
     "accept_files",
     "append_samples",
+    "delete_loop",
     "parse_file",
     "AcceptedFiles",
     "JobRunner",
@@ -201,6 +202,19 @@ def append_samples(store: Store, files: LoopFiles, loop: str, path: pathlib.Path
     with _append_lock(loop):
         return _append_locked(store, files, loop, path, content_type=content_type, mapping=mapping,
                               tag_roles=tag_roles, window_s=window_s, debounce_s=debounce_s)
+
+
+def delete_loop(store: Store, files: LoopFiles, loop: str) -> dict | None:
+    """Remove a loop: its database rows and analyses first, then its Parquet data.
+
+    Holds the loop's append lock, so no append writes a part into a loop being removed.
+    Returns ``{"key", "analyses"}``, or None for an unknown loop.
+    """
+    with _append_lock(loop):
+        gone = store.delete_loop(loop)
+        if gone is not None:
+            files.remove(gone["key"])
+    return gone
 
 
 _APPEND_LOCKS: dict[str, threading.Lock] = {}

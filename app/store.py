@@ -466,6 +466,9 @@ class Store:
         t = now()
         with self.engine.begin() as conn:
             analysis_id = None
+            if report is not None and conn.execute(
+                    select(loops.c.name).where(loops.c.name == loop)).first() is None:
+                report, error = None, "the loop was deleted during its analysis"  # keep no orphan report
             if report is not None:
                 res = conn.execute(analyses.insert().values(
                     loop=loop, job_id=job_id, kind=kind, created_at=t,
@@ -478,21 +481,48 @@ class Store:
                 analysis_id = int(res.inserted_primary_key[0])
             conn.execute(update(job_items).where(job_items.c.id == item_id).values(
                 state="failed" if error else "done", error=error, analysis_id=analysis_id))
-            counts = dict(conn.execute(
-                select(job_items.c.state, func.count()).where(job_items.c.job_id == job_id)
-                .group_by(job_items.c.state)).all())
-            total = sum(counts.values())
-            finished = counts.get("done", 0) + counts.get("failed", 0)
-            values: dict[str, Any] = {"n_done": finished, "progress": finished / total if total else 1.0,
-                                      "updated_at": t}
-            if finished == total:
-                errs = conn.execute(select(job_items.c.loop, job_items.c.error).where(
-                    job_items.c.job_id == job_id, job_items.c.state == "failed")).all()
-                values["state"] = "failed" if counts.get("done", 0) == 0 else "done"
-                values["error"] = "; ".join(f"{lp}: {e}" for lp, e in errs) or None
-                values["finished_at"] = t
-            conn.execute(update(jobs).where(jobs.c.id == job_id).values(**values))
+            self._settle_job(conn, job_id, t)
             return analysis_id
+
+    @staticmethod
+    def _settle_job(conn: Any, job_id: str, t: float) -> None:
+        """Recount a job's items: its progress, and its end state once every item is finished."""
+        counts = dict(conn.execute(
+            select(job_items.c.state, func.count()).where(job_items.c.job_id == job_id)
+            .group_by(job_items.c.state)).all())
+        total = sum(counts.values())
+        finished = counts.get("done", 0) + counts.get("failed", 0)
+        values: dict[str, Any] = {"n_done": finished, "progress": finished / total if total else 1.0,
+                                  "updated_at": t}
+        if finished == total:
+            errs = conn.execute(select(job_items.c.loop, job_items.c.error).where(
+                job_items.c.job_id == job_id, job_items.c.state == "failed")).all()
+            values["state"] = "failed" if counts.get("done", 0) == 0 else "done"
+            values["error"] = "; ".join(f"{lp}: {e}" for lp, e in errs) or None
+            values["finished_at"] = t
+        conn.execute(update(jobs).where(jobs.c.id == job_id).values(**values))
+
+    def delete_loop(self, name: str) -> dict | None:
+        """Remove a loop's row and every analysis of it, in one transaction; None if unknown.
+
+        Its queued or running job items fail with "loop deleted" (their jobs settle as if the
+        loop had failed). Returns ``{"key", "analyses"}``: the caller removes the loop's files.
+        """
+        t = now()
+        with self.engine.begin() as conn:
+            row = conn.execute(select(loops.c.key).where(loops.c.name == name)).first()
+            if row is None:
+                return None
+            n = conn.execute(analyses.delete().where(analyses.c.loop == name)).rowcount
+            open_jobs = [r[0] for r in conn.execute(select(job_items.c.job_id).where(
+                job_items.c.loop == name, job_items.c.state.in_(("queued", "running"))).distinct())]
+            conn.execute(update(job_items).where(job_items.c.loop == name,
+                                                 job_items.c.state.in_(("queued", "running")))
+                         .values(state="failed", error="loop deleted"))
+            for job_id in open_jobs:
+                self._settle_job(conn, job_id, t)
+            conn.execute(loops.delete().where(loops.c.name == name))
+        return {"key": row[0], "analyses": int(n)}
 
     def job_counts(self) -> dict[str, int]:
         with self.engine.connect() as conn:
@@ -526,7 +556,9 @@ class Store:
             conds.append(analyses.c.verdict == verdict)
         if q:
             esc = q.replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_")
-            conds.append(func.lower(loops.c.name).like(f"%{esc.lower()}%", escape="\\"))
+            # SQLite's lower() folds ASCII only: the exact text matches too ('Kessel Ä').
+            conds.append(or_(func.lower(loops.c.name).like(f"%{esc.lower()}%", escape="\\"),
+                             loops.c.name.like(f"%{esc}%", escape="\\")))
         where = and_(*conds) if conds else None
         # Severity first: stiction, then inconclusive, then the rest; larger S first.
         rank = case((analyses.c.verdict == "stiction", 0), (analyses.c.verdict == "inconclusive", 1),
@@ -627,6 +659,15 @@ class LoopFiles:
             if loop_dir.is_dir() and not any(loop_dir.iterdir()):
                 loop_dir.rmdir()
         return removed
+
+    def remove(self, key: str) -> None:
+        """Delete every version of a loop's data (after its database rows are gone)."""
+        import shutil
+
+        d = self.root / key
+        if d.is_dir():
+            shutil.rmtree(d)
+            fsync_dir(self.root)
 
     def write_part(self, key: str, version: str, part: str, loop: Any) -> pathlib.Path:
         """Write one ``engine.types.Loop`` (or any object with t, pv, op, sp, mv) as a durable part."""

@@ -140,7 +140,11 @@ class _Sink:
         _, params = parse_options_header(self._headers.get("content-disposition", b""))
         name = params.get(b"name", b"").decode("utf-8", "replace")
         filename = params.get(b"filename")
-        if filename is not None or name == "files":
+        if filename is not None and name != "files":
+            shown = filename.decode("utf-8", "replace")[:MAX_NAME]
+            raise Refused(422, f"file {shown!r} was sent in the form field {name[:MAX_NAME]!r}; send every CSV "
+                               "file in the field 'files' (mapping, ts and loop_type are text fields)")
+        if name == "files":
             shown = safe_filename(filename.decode("utf-8", "replace") if filename else "", len(self.files))
             d = self.tmp / f"{len(self.files):04d}"
             d.mkdir(parents=True, exist_ok=True)
@@ -176,16 +180,24 @@ class _Sink:
             self._fh = None
 
 
+def json_object_param(text: str, what: str) -> dict:
+    """A JSON object sent as a form field or query parameter (``mapping``, ``tag_roles``); 422 otherwise."""
+    example = '{"op": "FIC101.MV", "pv": "FIC101.PV"}'
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise Refused(422, f"{what} is not valid JSON ({e.msg}); send e.g. {example}") from None
+    except (RecursionError, ValueError):  # the decoder's depth guard; integers of > 4300 digits
+        raise Refused(422, f"{what} nests too deeply or holds an absurd number; send e.g. {example}") from None
+    if not isinstance(value, dict):
+        raise Refused(422, f"{what} must be a JSON object of role -> column, e.g. {example}")
+    return value
+
+
 def _form_args(fields: dict[str, str]) -> dict[str, Any]:
     out: dict[str, Any] = {"mapping": None, "ts": None, "loop_type": None}
     if fields.get("mapping", "").strip():
-        try:
-            out["mapping"] = json.loads(fields["mapping"])
-        except json.JSONDecodeError as e:
-            raise Refused(422, f"mapping is not valid JSON ({e.msg}); send e.g. "
-                               '{"op": "FIC101.MV", "pv": "FIC101.PV"}') from None
-        if not isinstance(out["mapping"], dict):
-            raise Refused(422, "mapping must be a JSON object of role -> column")
+        out["mapping"] = json_object_param(fields["mapping"], "mapping")
     if fields.get("ts", "").strip():
         try:
             out["ts"] = float(fields["ts"])

@@ -22,7 +22,7 @@ from fastapi.responses import HTMLResponse, StreamingResponse
 from app import figures
 from app.auth import Reader
 from app.routers import API_PREFIX, ERRORS, FilesDep, StoreDep
-from app.routers.loops import Sort, downsample
+from app.routers.loops import Q_HELP, Q_PATTERN, Sort, downsample
 from app.schemas import Problem, iso
 
 router = APIRouter(prefix=API_PREFIX, tags=["exports"], responses=ERRORS)
@@ -38,13 +38,23 @@ def _filename(loop: str, ext: str) -> str:
     return (re.sub(r"[^A-Za-z0-9._-]+", "_", loop).strip("._") or "loop") + ext
 
 
+#: First characters that make a spreadsheet read a cell as a formula (OWASP "CSV injection").
+_FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
+
+
+def csv_text(cell: str) -> str:
+    """A text cell that a spreadsheet shows as text: a leading quote before a formula character
+    (OWASP CSV injection); numbers are written separately and never prefixed."""
+    return "'" + cell if cell.startswith(_FORMULA_START) else cell
+
+
 def _list(x: np.ndarray) -> list[float | None]:
     return [float(v) if np.isfinite(v) else None for v in x]
 
 
 # The HTML is declared on the 200 only: the route's default class stays JSON so the
 # 404/409 problem bodies are documented as the application/json they are.
-@router.get("/loops/{loop}/export.html",
+@router.get("/loops/{loop:path}/export.html",
             summary="The loop's report as one self-contained HTML file (plots included)",
             responses={200: {"content": {"text/html": {"schema": {"type": "string"}}},
                              "description": "the self-contained report page"},
@@ -84,9 +94,10 @@ async def triage_csv(
     store: StoreDep, _who: Reader,
     sort: Annotated[Sort, Query(description="as GET /api/v1/loops")] = "severity",
     verdict: Annotated[Literal["stiction", "no_stiction", "inconclusive"] | None, Query()] = None,
-    q: Annotated[str | None, Query(max_length=200)] = None,
+    q: Annotated[str | None, Query(max_length=200, pattern=Q_PATTERN, description=Q_HELP)] = None,
 ) -> StreamingResponse:
-    """Columns loop, verdict, cause, S, period, warnings (joined by "; "), analysed_at (ISO 8601 UTC)."""
+    """Columns loop, verdict, cause, S, period, warnings (joined by "; "), analysed_at (ISO 8601 UTC).
+    A text cell starting with =, +, -, @, tab or CR gets a leading ' so spreadsheets show it as text."""
 
     def rows() -> Iterator[str]:
         buf = io.StringIO()
@@ -96,10 +107,10 @@ async def triage_csv(
         while True:
             page, total = store.triage(verdict=verdict, q=q, sort=sort, limit=CSV_PAGE, offset=offset)
             for r in page:
-                w.writerow([r["loop"], r["verdict"] or "", r["cause"] or "",
+                w.writerow([csv_text(r["loop"]), csv_text(r["verdict"] or ""), csv_text(r["cause"] or ""),
                             "" if r["S"] is None else f"{r['S']:.6g}",
                             "" if r["period"] is None else f"{r['period']:.6g}",
-                            "; ".join(r["warnings"] or []), iso(r["analysed_at"]) or ""])
+                            csv_text("; ".join(r["warnings"] or [])), iso(r["analysed_at"]) or ""])
             yield buf.getvalue()
             buf.seek(0)
             buf.truncate()

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import json
+import logging
+import re
 import shutil
 import threading
 from typing import Annotated, Any, Literal
@@ -15,9 +16,9 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, Response
 
 from app.auth import Admin, Reader
-from app.jobs import UnusableData, append_samples
+from app.jobs import UnusableData, append_samples, delete_loop
 from app.routers import API_PREFIX, ERRORS, FilesDep, SettingsDep, StoreDep
-from app.routers.datasets import Refused, new_tmp_dir, stream_body_to
+from app.routers.datasets import Refused, json_object_param, new_tmp_dir, stream_body_to
 from app.schemas import (
     History,
     HistoryPoint,
@@ -30,6 +31,11 @@ from app.schemas import (
 )
 
 router = APIRouter(prefix=f"{API_PREFIX}/loops", tags=["loops"], responses=ERRORS)
+log = logging.getLogger("loopscope")
+
+#: The triage search: no control characters (SQLite's LIKE stops at a NUL: '%\0%' matched every loop).
+Q_PATTERN = r"^[^\x00-\x1f\x7f]*$"
+Q_HELP = "substring of the loop name (case-insensitive; no control characters)"
 
 Sort = Literal["severity", "loop", "-loop", "S", "-S", "period", "-period", "analysed_at", "-analysed_at",
                "verdict"]
@@ -52,7 +58,7 @@ async def list_loops(
     store: StoreDep, _who: Reader,
     sort: Annotated[Sort, Query(description="severity (stiction first, larger S first), or a column; '-' = descending")] = "severity",
     verdict: Annotated[Literal["stiction", "no_stiction", "inconclusive"] | None, Query()] = None,
-    q: Annotated[str | None, Query(max_length=200, description="substring of the loop name")] = None,
+    q: Annotated[str | None, Query(max_length=200, pattern=Q_PATTERN, description=Q_HELP)] = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
     offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0,
 ) -> TriageList:
@@ -71,7 +77,7 @@ async def _known(store: Any, loop: str) -> Any:
     return rec
 
 
-@router.get("/{loop}/report", summary="The loop's report (CONTRACT section 3)",
+@router.get("/{loop:path}/report", summary="The loop's report (CONTRACT section 3)",
             response_model=dict[str, Any],
             responses={200: {"content": {"application/json": {"example": _REPORT_EXAMPLE}}},
                        404: {"model": Problem}, 409: {"model": Problem, "description": "not analysed yet"}})
@@ -96,7 +102,7 @@ async def get_report(
     return JSONResponse(report, headers=headers)
 
 
-@router.get("/{loop}/history", response_model=History, summary="S and verdict over time",
+@router.get("/{loop:path}/history", response_model=History, summary="S and verdict over time",
             responses={404: {"model": Problem}})
 async def get_history(loop: str, store: StoreDep, _who: Reader) -> History:
     """Every analysis of the loop, oldest first (uploads and rolling analyses of appended data)."""
@@ -144,7 +150,7 @@ def _list(x: np.ndarray | None) -> list[float | None] | None:
     return [None if not np.isfinite(v) else float(v) for v in x]
 
 
-@router.get("/{loop}/series", response_model=Series, summary="Trend data, downsampled for plotting",
+@router.get("/{loop:path}/series", response_model=Series, summary="Trend data, downsampled for plotting",
             responses={404: {"model": Problem}, 422: {"model": Problem, "description": "bad range or parameters"}})
 async def get_series(
     loop: str, store: StoreDep, files: FilesDep, _who: Reader,
@@ -181,7 +187,7 @@ async def get_series(
 
 
 @router.post(
-    "/{loop}/samples", status_code=status.HTTP_202_ACCEPTED, response_model=SamplesAccepted,
+    "/{loop:path}/samples", status_code=status.HTTP_202_ACCEPTED, response_model=SamplesAccepted,
     summary="Append historian rows (CSV, or a PI Web API streamsets/recorded body)",
     openapi_extra={"requestBody": {"required": True, "content": {
         "text/csv": {"schema": {"type": "string"},
@@ -206,16 +212,16 @@ async def append(
     await _known(store, loop)
     ctype = request.headers.get("content-type", "text/csv").lower()
     try:
-        roles = json.loads(tag_roles) if tag_roles else None
-        maps = json.loads(mapping) if mapping else None
-    except json.JSONDecodeError as e:
-        raise HTTPException(422, detail=f"mapping / tag_roles must be JSON objects ({e.msg})") from None
-    if (roles is not None and not isinstance(roles, dict)) or (maps is not None and not isinstance(maps, dict)):
-        raise HTTPException(422, detail="mapping / tag_roles must be JSON objects")
+        roles = json_object_param(tag_roles, "tag_roles") if tag_roles else None
+        maps = json_object_param(mapping, "mapping") if mapping else None
+    except Refused as r:
+        raise HTTPException(r.status_code, detail=r.detail) from None
     tmp = None
     try:
         tmp = new_tmp_dir(settings.data_dir)
-        path = tmp / ("body.json" if "json" in ctype else f"{loop[:60] or 'rows'}.csv".replace("/", "_"))
+        # The file's name shows in the reader's messages: the loop's, without NUL, '/' or control bytes.
+        label = re.sub(r"[\x00-\x1f\x7f/]", "_", loop[:60]).strip(".") or "rows"
+        path = tmp / ("body.json" if "json" in ctype else f"{label}.csv")
         n = await stream_body_to(request, path, settings.max_upload_bytes)
         if n == 0:
             raise Refused(422, "empty body: send CSV rows with a header, or a PI Web API JSON response")
@@ -238,3 +244,17 @@ async def append(
         request.app.state.runner.wake()
     return SamplesAccepted(loop=loop, appended=out["appended"], n=out["n"], job_id=out["job_id"],
                            not_before=iso(out["not_before"]), notes=out["notes"])
+
+
+@router.delete("/{loop:path}", status_code=status.HTTP_204_NO_CONTENT, response_class=Response,
+               summary="Remove a loop, its data and its reports (admin)",
+               responses={204: {"description": "removed"}, 403: {"model": Problem}, 404: {"model": Problem}})
+async def delete(loop: str, files: FilesDep, store: StoreDep, who: Admin) -> Response:
+    """Delete the loop's row, every analysis of it and its stored samples; queued analyses of it
+    fail with "loop deleted". The deletion is written to the server log with the token's id."""
+    gone = await run_in_threadpool(delete_loop, store, files, loop)
+    if gone is None:
+        raise HTTPException(404, detail=f"no loop {loop!r}; GET /api/v1/loops lists the stored loops")
+    log.info("loop %r deleted by token %s (%d analyses, data directory %s removed)", loop, who.token_id,
+             gone["analyses"], gone["key"])
+    return Response(status_code=status.HTTP_204_NO_CONTENT)

@@ -130,7 +130,7 @@ def _simulate(loop: Any, version: str, S: float, J: float | None, req: WhatIfReq
             "warnings": list(res.warnings)}
 
 
-@router.post("/loops/{loop}/whatif", response_model=WhatIfReply, response_model_by_alias=True,
+@router.post("/loops/{loop:path}/whatif", response_model=WhatIfReply, response_model_by_alias=True,
              summary="Simulate the loop model without and with a compensator",
              responses={404: {"description": "no such loop"},
                         409: {"description": "the loop has no analysis with a stiction estimate yet"},
@@ -155,4 +155,7 @@ async def post_whatif(loop: str, store: StoreDep, files: FilesDep, _who: Reader,
         out = await run_in_threadpool(_simulate, data, rec.version, float(S), None if J is None else float(J), req)
     except ValueError as exc:  # engine.errors.InputError: unusable settings or data
         raise HTTPException(422, detail=f"what-if for loop {loop!r}: {exc}") from None
+    except OverflowError:  # an integer setting given as e.g. "1e400" (int(inf))
+        raise HTTPException(422, detail=f"what-if for loop {loop!r}: a setting is beyond the range of numbers; "
+                                        f"give finite values ({req.settings})"[:500]) from None
     return WhatIfReply(loop=loop, **out)

@@ -115,11 +115,12 @@ def test_auth_401_403_and_rate_limit(tmp_path: pathlib.Path, db_url: str) -> Non
         assert c.post("/api/v1/loops/X/samples", headers=rh, content=b"t,pv\n").status_code == 403
         # Liveness and the dashboard need no token.
         assert c.get("/healthz", headers=anon).status_code == 200
-        # Repeated bad tokens from one address: 429, even for a good token afterwards.
+        # Repeated bad tokens from one address: 429 for failing credentials, never for a good token.
         codes = [c.get("/api/v1/loops", headers={"Authorization": "Bearer wrong"}).status_code for _ in range(6)]
         assert codes[:3] == [401] * 3 and codes[-1] == 429
-        blocked = c.get("/api/v1/loops")
+        blocked = c.get("/api/v1/loops", headers={"Authorization": "Bearer other"})
         assert blocked.status_code == 429 and int(blocked.headers["Retry-After"]) >= 1
+        assert c.get("/api/v1/loops").status_code == 200
 
 
 def test_size_limits_and_bad_files(tmp_path: pathlib.Path, db_url: str) -> None:

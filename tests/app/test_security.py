@@ -7,8 +7,8 @@
 * Oversized parts, too many parts, an overlong part header or form field and a
   declared oversized body are refused EARLY: the 413 arrives while the client is
   still sending, after a small fraction of the body (raw socket, chunked body).
-* Repeated bad tokens are rate limited (429 with Retry-After), also for a good
-  token from the same address, and the block lifts after the window.
+* Repeated bad tokens are rate limited (429 with Retry-After) for every failing
+  credential from the address, never for a valid token, and the block lifts after the window.
 * Tokens never reach a log: a server is used with tokens in the header and in
   ``?token=`` (dashboard and API URLs, good and bad ones), then its whole
   stdout/stderr is scanned; the last test scans every server log this test
@@ -268,11 +268,13 @@ def test_repeated_bad_tokens_are_rate_limited(tmp_path: pathlib.Path) -> None:
         codes = [c.get("/api/v1/loops", headers={"Authorization": f"Bearer guess-{i}"}).status_code
                  for i in range(8)]
         assert codes[:5] == [401] * 5 and set(codes[5:]) == {429}, codes
-        # Blocked means blocked: the right token from the same address waits too, and
-        # no form of the header (query token, other scheme, none) gets around it.
-        for headers in ({}, {"Authorization": "Basic eDp5"}, {"Authorization": ""}):
+        # The address is blocked for every credential that fails: no form of the header
+        # (query token, other scheme, none) gets around it ...
+        for headers in ({"Authorization": "Basic eDp5"}, {"Authorization": ""}, {"Authorization": "Bearer x"}):
             r = c.get("/api/v1/loops", headers=headers)
             assert r.status_code == 429 and int(r.headers["Retry-After"]) >= 1
+        # ... but the right token from the same address (a reverse proxy's) is served.
+        assert c.get("/api/v1/loops").status_code == 200
         assert c.get("/api/v1/loops", params={"token": ADMIN}, headers={"Authorization": ""}).status_code == 429
         # Liveness is not behind the limiter.
         assert c.get("/healthz").status_code == 200
