@@ -56,6 +56,19 @@ _SECURITY_HEADERS = [
     (b"referrer-policy", b"no-referrer"),
     (b"x-frame-options", b"DENY"),
 ]
+#: The dashboard's Content-Security-Policy: its pages load only their own ES modules, style sheets,
+#: plotly.min.js and API, run no inline script and no <style> element, and are never framed.
+#: style-src-attr alone allows inline style ATTRIBUTES: plotly.js sets some through setAttribute
+#: (a style attribute can neither run script nor load from another origin under img-src 'self').
+DASHBOARD_CSP = ("default-src 'self'; script-src 'self'; style-src 'self'; style-src-attr 'unsafe-inline'; "
+                 "img-src 'self' data: blob:; "
+                 "font-src 'self' data:; connect-src 'self'; object-src 'none'; base-uri 'none'; "
+                 "form-action 'self'; frame-ancestors 'none'")
+
+
+def _is_dashboard(path: str) -> bool:
+    """The dashboard's pages and files (the API, its OpenAPI pages and the exports are not)."""
+    return path == "/" or path.startswith(("/loops/", "/static/"))
 
 
 def _plotly_js() -> pathlib.Path | None:
@@ -107,10 +120,13 @@ def _guard(app: ASGIApp) -> ASGIApp:
                 await resp(scope, receive, send)
                 return
 
+        extra = _SECURITY_HEADERS + ([(b"content-security-policy", DASHBOARD_CSP.encode())]
+                                     if _is_dashboard(path) else [])
+
         async def send_headers(message: Message) -> None:
             if message["type"] == "http.response.start":
                 message.setdefault("headers", [])
-                message["headers"] = list(message["headers"]) + _SECURITY_HEADERS
+                message["headers"] = list(message["headers"]) + extra
             await send(message)
 
         await app(scope, receive, send_headers)
@@ -251,7 +267,7 @@ def create_app(settings: Settings | None = None, *, analyse: Callable[[Any], dic
         """The triage list (``?token=`` is read by the page itself)."""
         return _page("index.html")
 
-    @app.get("/loops/{loop}", include_in_schema=False)
+    @app.get("/loops/{loop:path}", include_in_schema=False)
     def loop_page(loop: str) -> Response:  # noqa: ARG001 - the page reads the loop from its URL
         return _page("loop.html", "index.html")
 

@@ -8,6 +8,8 @@ export function el(tag, attrs = {}, ...children) {
     if (v === null || v === undefined || v === false) continue;
     if (k === "text") node.textContent = v;
     else if (k === "class") node.className = v;
+    // through the CSSOM: a style attribute would be inline style, which the page's CSP refuses
+    else if (k === "style") node.style.cssText = v;
     else if (k.startsWith("on") && typeof v === "function") node.addEventListener(k.slice(2), v);
     else node.setAttribute(k, v === true ? "" : v);
   }
@@ -16,6 +18,15 @@ export function el(tag, attrs = {}, ...children) {
     node.append(c instanceof Node ? c : document.createTextNode(String(c)));
   }
   return node;
+}
+
+/**
+ * Text for a Plotly label, title or hover: Plotly renders <b>, <a href>, <br> and friends in
+ * its strings, so names from the data are entity-escaped (Plotly turns the entities back into
+ * the literal characters).
+ */
+export function plotlyText(s) {
+  return String(s).replace(/&/g, "&amp;").replace(/</g, "&lt;").replace(/>/g, "&gt;");
 }
 
 export function fmt(x, digits = 2) {

@@ -393,6 +393,16 @@ initSession(() => {
       a.click();
       a.remove();
     });
+    document.getElementById("delete-loop").addEventListener("click", async () => {
+      // DELETE /api/v1/loops/{loop} (admin): the loop, its data and every report; asked first.
+      if (!window.confirm(`Delete loop “${loop}”, its stored data and all its reports? This cannot be undone.`)) return;
+      try {
+        await api(base, { method: "DELETE" });
+        window.location.href = "/";
+      } catch (err) {
+        say(document.getElementById("loop-msg"), `Could not delete the loop: ${err.message}`, "error");
+      }
+    });
     document.getElementById("exp-html").addEventListener("click", async () => {
       try {
         await download(base + "/export.html", `${safeName}.html`);

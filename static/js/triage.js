@@ -1,6 +1,6 @@
 // The triage list at `/`: fleet view, sortable/filterable paged table, upload.
 import { api, download, loopPath } from "./api.js";
-import { SEVERITIES, SEVERITY_COLOR, el, fmt, fmtTime, initSession, say, severityOf, verdictBadge, word } from "./common.js";
+import { SEVERITIES, SEVERITY_COLOR, el, fmt, fmtTime, initSession, plotlyText, say, severityOf, verdictBadge, word } from "./common.js";
 import { initUpload } from "./upload.js";
 
 // The server sorts; "-key" is descending. "severity" (the default) puts stiction first,
@@ -143,7 +143,8 @@ async function loadFleet() {
       data.push({
         type: "treemap",
         name: "worst loops",
-        labels: wl.map((r) => r.loop),
+        labels: wl.map((r) => plotlyText(r.loop)),
+        customdata: wl.map((r) => r.loop),
         parents: wl.map(() => ""),
         values: wl.map((r) => Number(r.S)),
         marker: { colors: wl.map((r) => SEVERITY_COLOR[severityOf(r)]) },
@@ -167,7 +168,7 @@ async function loadFleet() {
         const p = ev && ev.points && ev.points[0];
         if (!p) return;
         if (p.data.type === "treemap") {
-          if (p.label) window.location.href = loopPath(p.label);
+          if (typeof p.customdata === "string") window.location.href = loopPath(p.customdata);
           return;
         }
         const v = p.customdata;
