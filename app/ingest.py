@@ -647,7 +647,7 @@ def check_loop_name(name: str) -> None:
         why = f"is longer than {MAX_LOOP_NAME} characters ({len(name)})"
     else:
         return
-    raise InputError(f"loop name {shown} {why}; {fix}")
+    raise InputError(f"loop {shown}: the name {why}; {fix}")
 
 
 # --------------------------------------------------------------------------- mapping

@@ -36,6 +36,13 @@ def _generate(name: str, dest: pathlib.Path) -> pathlib.Path:
         op = 50 + 5 * np.sin((np.arange(n) - 3) / 8)
         rows = [f"{i},30,{pv[i]:.4f},{op[i]:.4f},{junk}" for i in range(n)]
         path.write_text("\n".join([head, *rows]) + "\n")
+    elif name == "long_header_field.csv":  # one header field over csv's 131,072-character limit
+        path.write_text("t,sp,pv," + "op" * 70_000 + "\n" + "".join(f"{i},1,2,3\n" for i in range(100)))
+    elif name == "dot_dot_tags.csv":  # tags no URL can address, beside a good one
+        head = "t," + ",".join(f"{tag}.{r}" for tag in ("..", ".", "K2") for r in ("PV", "OP"))
+        rows = [f"{i}," + ",".join(f"{50 + np.sin(i / 7):.4f},{40 + np.sin((i - 2) / 7):.4f}" for _ in range(3))
+                for i in range(200)]
+        path.write_text("\n".join([head, *rows]) + "\n")
     else:  # pragma: no cover
         raise KeyError(name)
     return path

@@ -295,6 +295,13 @@ def test_bad_pi_bodies_are_422(client, body: bytes, fragment: str) -> None:  # n
     assert fragment in r.json()["detail"], r.text
 
 
+def test_a_header_field_over_the_csv_limit_is_422(client) -> None:  # noqa: ANN001
+    body = ("t,sp,pv," + "op" * 70_000 + "\n" + "".join(f"{i},1,2,3\n" for i in range(100))).encode()
+    r = upload(client, "wide_header.csv", body)
+    assert r.status_code == 422, r.text
+    assert "'wide_header.csv'" in r.json()["detail"] and "header" in r.json()["detail"]
+
+
 def test_whatif_overflowing_setting_is_422_for_a_read_only_token(client, ro_token) -> None:  # noqa: ANN001
     r = upload(client, "WI1.csv", wide_csv(n=400))
     assert wait_job(client, r.json()["job_id"])["state"] == "done"

@@ -63,7 +63,8 @@ def _fuzz(operation, seen: dict[str, set[int]]) -> None:  # noqa: ANN001 - APIOp
     def run(case: schemathesis.Case) -> None:
         params = case.path_parameters or {}
         calls.append(1)
-        if "loop" in params and len(calls) % 2:
+        # DELETE keeps its generated names: the real loop must outlive the run (the routes after it).
+        if "loop" in params and len(calls) % 2 and operation.method.upper() != "DELETE":
             params["loop"] = LOOP
         r = case.call_and_validate(headers=AUTH, checks=CHECKS)
         seen.setdefault(operation.label, set()).add(r.status_code)
