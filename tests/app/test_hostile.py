@@ -171,6 +171,22 @@ def test_an_append_to_a_name_with_nul_is_a_clear_4xx(client) -> None:  # noqa: A
     assert ap.status_code in (404, 422) and "loop" in ap.json()["detail"]
 
 
+def test_names_search_and_delete_on_each_database(tmp_path: pathlib.Path, db_url: str) -> None:
+    names = ["a/b", "<b>x</b>", "Kessel \u00c4", "x" * 200]
+    with app_client(tmp_path, db_url, analyse=quick_report) as c:
+        for name in names:
+            r = upload(c, "tags.csv", long_csv(name))
+            assert r.status_code == 202, (name, r.text)
+            assert wait_job(c, r.json()["job_id"])["state"] == "done"
+        r = upload(c, "nul.csv", long_csv("K"), mapping=json.dumps({"N\x00L": {"pv": "K.PV", "op": "K.OP"}}))
+        assert r.status_code == 422 and "control character" in r.json()["detail"]
+        assert [x["loop"] for x in c.get("/api/v1/loops", params={"q": "kessel \u00c4"}).json()["loops"]] == [names[2]]
+        for name in names:
+            assert c.get(f"/api/v1/loops/{seg(name)}/report").json()["loop"] == name
+            assert c.delete(f"/api/v1/loops/{seg(name)}").status_code == 204
+        assert c.get("/api/v1/loops").json()["total"] == 0
+
+
 # --------------------------------------------------------------------------- delete (finding 7)
 
 def test_delete_removes_loop_data_and_reports_and_is_logged(client, ro_token, caplog) -> None:  # noqa: ANN001
