@@ -182,7 +182,8 @@ class _Sink:
 
 def json_object_param(text: str, what: str) -> dict:
     """A JSON object sent as a form field or query parameter (``mapping``, ``tag_roles``); 422 otherwise."""
-    example = '{"op": "FIC101.MV", "pv": "FIC101.PV"}'
+    example = ('{"FIC101.PV": "pv", "FIC101.OP": "op"}' if what == "tag_roles"
+               else '{"op": "FIC101.MV", "pv": "FIC101.PV"}')
     try:
         value = json.loads(text)
     except json.JSONDecodeError as e:
@@ -190,7 +191,7 @@ def json_object_param(text: str, what: str) -> dict:
     except (RecursionError, ValueError):  # the decoder's depth guard; integers of > 4300 digits
         raise Refused(422, f"{what} nests too deeply or holds an absurd number; send e.g. {example}") from None
     if not isinstance(value, dict):
-        raise Refused(422, f"{what} must be a JSON object of role -> column, e.g. {example}")
+        raise Refused(422, f"{what} must be a JSON object, e.g. {example}")
     return value
 
 

@@ -1,4 +1,8 @@
-"""Loops (CONTRACT section 5): triage list, report, trend series, history, historian appends."""
+"""Loops (CONTRACT section 5): triage list, report, trend series, history, historian appends, delete.
+
+Loop names may hold slashes: the routes take ``{loop:path}``, so ``FIC-101%2FA`` and ``FIC-101/A``
+both reach loop ``FIC-101/A`` (names no URL can address are refused at ingest, app.ingest).
+"""
 
 from __future__ import annotations
 
