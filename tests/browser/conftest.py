@@ -91,8 +91,24 @@ class ConsoleWatch:
 
 @pytest.fixture
 def page(browser, request: pytest.FixtureRequest):
-    """A fresh 1280x900 page; the test fails on any console error or page error it did not allow."""
-    ctx = browser.new_context(viewport={"width": 1280, "height": 900}, accept_downloads=True)
+    """A fresh 1280x900 page; the test fails on any console error or page error it did not allow.
+
+    The dashboard's Content-Security-Policy is bypassed here: Playwright's ``wait_for_function``
+    compiles its predicate with eval, which the policy forbids. ``strict_page`` keeps the policy
+    (tests/browser/test_csp.py drives both pages under it).
+    """
+    yield from _watched_page(browser, request, bypass_csp=True)
+
+
+@pytest.fixture
+def strict_page(browser, request: pytest.FixtureRequest):
+    """As ``page``, under the dashboard's Content-Security-Policy."""
+    yield from _watched_page(browser, request, bypass_csp=False)
+
+
+def _watched_page(browser, request: pytest.FixtureRequest, *, bypass_csp: bool):  # noqa: ANN001, ANN202
+    ctx = browser.new_context(viewport={"width": 1280, "height": 900}, accept_downloads=True,
+                              bypass_csp=bypass_csp)
     pg = ctx.new_page()
     watch = ConsoleWatch()
 

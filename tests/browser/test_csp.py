@@ -80,7 +80,8 @@ def test_pages_carry_the_csp_and_headers(server) -> None:  # noqa: ANN001
             assert h["Referrer-Policy"] == "no-referrer"
 
 
-def test_markup_in_names_is_text_and_nothing_violates_the_csp(server, page, shot, markup_loops) -> None:  # noqa: ANN001
+def test_markup_in_names_is_text_and_nothing_violates_the_csp(server, strict_page, shot, markup_loops) -> None:  # noqa: ANN001
+    page = strict_page
     page.add_init_script(WATCH_CSP)
     page.goto(f"{server.url}/?token={server.admin}")
     row = page.locator("#loops-body tr", has=page.locator("a.loop-link", has_text=BOLD))
@@ -104,7 +105,8 @@ def test_markup_in_names_is_text_and_nothing_violates_the_csp(server, page, shot
     assert page.evaluate("window.__csp") == []
 
 
-def test_delete_from_the_loop_page_asks_first(server, page, shot, markup_loops) -> None:  # noqa: ANN001
+def test_delete_from_the_loop_page_asks_first(server, strict_page, shot, markup_loops) -> None:  # noqa: ANN001
+    page = strict_page
     page.goto(f"{server.url}/loops/{urllib.parse.quote(LINK, safe='')}?token={server.admin}")
     page.wait_for_selector("body[data-ready='1']", timeout=120_000)
     asked: list[str] = []
