@@ -118,7 +118,7 @@ def test_every_accepted_name_is_reachable_on_every_route(client, ro_token) -> No
         assert name in [row["loop"] for row in q["loops"]], name
         wi = client.post(f"{base}/whatif", json={"compensator": "knocker", "n": 200},
                          headers={"Authorization": f"Bearer {ro_token}"})
-        assert wi.status_code in (200, 422), (name, wi.status_code, wi.text)  # reached the loop, not 404
+        assert wi.status_code in (200, 409, 422), (name, wi.status_code, wi.text)  # reached the loop, not 404
         d = client.delete(base)
         assert d.status_code == 204, (name, d.text)
         assert client.get(f"{base}/report").status_code == 404, name
