@@ -7,7 +7,7 @@ import sys
 import threading
 import time
 
-__all__ = ["run", "run_token"]
+__all__ = ["run", "run_token", "guarded_protocol"]
 
 
 def _settings(args: argparse.Namespace, **extra: object):  # noqa: ANN202 - app.settings.Settings
@@ -56,6 +56,99 @@ def _announce(app, host: str, port: int, listening) -> None:  # noqa: ANN001 - F
     threading.Thread(target=wait_and_print, name="loopscope-announce", daemon=True).start()
 
 
+def guarded_protocol(header_timeout_s: float, body_timeout_s: float, per_client: int) -> type:
+    """uvicorn's h11 protocol with the timeouts and the per-address cap uvicorn lacks.
+
+    uvicorn has no header timeout (``timeout_keep_alive`` only runs between requests) and
+    counts every open connection against ``limit_concurrency``: a client that opens ~1000
+    connections and sends half a request line makes every request answer 503 (slowloris).
+    This class drops (1) a connection whose request head is not complete ``header_timeout_s``
+    after it began (a 408 is written first), (2) a connection whose request body stalls for
+    ``body_timeout_s`` between two reads (not while the server itself paused reading), and
+    (3) at once, any connection beyond ``per_client`` open ones from the same address, so one
+    client can never hold the server's connection slots.
+    """
+    import asyncio
+    import time
+
+    from uvicorn.protocols.http.h11_impl import H11Protocol
+
+    open_per_client: dict[str, int] = {}
+    tick = max(0.05, min(header_timeout_s, body_timeout_s) / 4)
+
+    class GuardedH11Protocol(H11Protocol):
+        def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
+            super().connection_made(transport)
+            self._addr = self.client[0] if self.client else ""
+            n = open_per_client.get(self._addr, 0) + 1
+            open_per_client[self._addr] = n
+            self._head_deadline: float | None = time.monotonic() + header_timeout_s
+            self._body_deadline: float | None = None
+            self._watch: asyncio.TimerHandle | None = None
+            if n > per_client:
+                self.logger.warning("refused a connection from %s: %d open (LOOPSCOPE_MAX_CONNECTIONS_PER_CLIENT)",
+                                    self._addr, n - 1)
+                transport.abort()
+                return
+            self._watch = self.loop.call_later(tick, self._check)
+
+        def connection_lost(self, exc: Exception | None) -> None:
+            n = open_per_client.get(self._addr, 1) - 1
+            if n > 0:
+                open_per_client[self._addr] = n
+            else:
+                open_per_client.pop(self._addr, None)
+            if self._watch is not None:
+                self._watch.cancel()
+                self._watch = None
+            super().connection_lost(exc)
+
+        def data_received(self, data: bytes) -> None:
+            now = time.monotonic()
+            before = self.cycle
+            idle = before is None or before.response_complete
+            if idle and self._head_deadline is None:  # the first bytes of the next request
+                self._head_deadline = now + header_timeout_s
+            super().data_received(data)
+            cycle = self.cycle
+            if cycle is not None and cycle is not before:  # a request head was read
+                self._head_deadline = None
+            if cycle is not None and not cycle.response_complete and cycle.more_body:
+                self._body_deadline = now + body_timeout_s
+            else:
+                self._body_deadline = None
+
+        def on_response_complete(self) -> None:
+            self._body_deadline = None
+            super().on_response_complete()
+            if self.cycle is not None and self.cycle.response_complete:
+                self._head_deadline = None  # keep-alive: uvicorn's own timer until the next bytes
+
+        def _check(self) -> None:
+            self._watch = None
+            if self.transport.is_closing():
+                return
+            now = time.monotonic()
+            cycle = self.cycle
+            if self._head_deadline is not None and now > self._head_deadline and (
+                    cycle is None or cycle.response_complete):
+                self.transport.write(b"HTTP/1.1 408 Request Timeout\r\ncontent-length: 0\r\n"
+                                     b"connection: close\r\n\r\n")
+                self.transport.close()
+                return
+            if (self._body_deadline is not None and now > self._body_deadline and cycle is not None
+                    and cycle.more_body and not cycle.response_started and not self.flow.read_paused):
+                self.logger.info("dropped a connection from %s: the request body stalled for %g s",
+                                 self._addr, body_timeout_s)
+                self.transport.close()
+                return
+            if self.flow.read_paused and self._body_deadline is not None:
+                self._body_deadline = now + body_timeout_s  # the server is behind, not the client
+            self._watch = self.loop.call_later(tick, self._check)
+
+    return GuardedH11Protocol
+
+
 def run(args: argparse.Namespace) -> int:
     """Serve the API and dashboard until interrupted; 2 on bad settings."""
     from app.settings import SettingsError
@@ -75,7 +168,9 @@ def run(args: argparse.Namespace) -> int:
         a, settings.host, settings.port, lambda: bool(holder) and holder[0].started))
     config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level="info",
                             access_log=True, proxy_headers=False, timeout_graceful_shutdown=10,
-                            limit_concurrency=1000, timeout_keep_alive=5)
+                            limit_concurrency=settings.max_connections, timeout_keep_alive=5,
+                            http=guarded_protocol(settings.header_timeout_s, settings.body_timeout_s,
+                                                  settings.max_connections_per_client))
     import logging
 
     # uvicorn configures its loggers in Config(); filter after that so no token reaches a log.

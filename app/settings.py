@@ -18,6 +18,24 @@ __all__ = ["Settings", "SettingsError", "get_settings", "DEFAULT_MAX_UPLOAD_BYTE
 
 #: CONTRACT section 1: 200 MB upload limit by default.
 DEFAULT_MAX_UPLOAD_BYTES = 200 * 1024 * 1024
+#: Defaults shared with app.ingest (the CLI reads with the service's limits).
+DEFAULT_MAX_LOOP_SAMPLES = 10_000_000
+DEFAULT_MAX_INTERP_GAP_S = 8 * 3600.0
+DEFAULT_MAX_PI_STREAMS = 1000
+
+
+#: The resource limits (README "Limits"): setting -> environment variable.
+_LIMIT_ENV = {
+    "header_timeout_s": "LOOPSCOPE_HEADER_TIMEOUT_S",
+    "body_timeout_s": "LOOPSCOPE_BODY_TIMEOUT_S",
+    "max_connections": "LOOPSCOPE_MAX_CONNECTIONS",
+    "max_connections_per_client": "LOOPSCOPE_MAX_CONNECTIONS_PER_CLIENT",
+    "max_loop_samples": "LOOPSCOPE_MAX_LOOP_SAMPLES",
+    "max_upload_samples": "LOOPSCOPE_MAX_UPLOAD_SAMPLES",
+    "max_append_samples": "LOOPSCOPE_MAX_APPEND_SAMPLES",
+    "max_interp_gap_s": "LOOPSCOPE_MAX_INTERP_GAP_S",
+    "max_pi_streams": "LOOPSCOPE_MAX_PI_STREAMS",
+}
 
 
 class SettingsError(ValueError):
@@ -99,6 +117,30 @@ class Settings:
         Longest record one analysis takes (``LOOPSCOPE_MAX_ANALYSIS_SAMPLES``, default 100,000):
         a longer loop is analysed on its latest samples, so one huge upload cannot exhaust
         the server's memory.
+    header_timeout_s, body_timeout_s : float
+        A request head not complete this long after its first byte (``LOOPSCOPE_HEADER_TIMEOUT_S``,
+        default 10 s; 408), or a request body with no byte for this long (``LOOPSCOPE_BODY_TIMEOUT_S``,
+        default 30 s), drops the connection: stalled clients cannot hold connection slots.
+    max_connections : int
+        Open connections before new requests get 503 (``LOOPSCOPE_MAX_CONNECTIONS``, default 1000).
+    max_connections_per_client : int
+        Open connections from one address; more are closed at once
+        (``LOOPSCOPE_MAX_CONNECTIONS_PER_CLIENT``, default 256; raise it behind a reverse proxy).
+    max_loop_samples : int
+        Most samples one stored loop may hold (``LOOPSCOPE_MAX_LOOP_SAMPLES``, default 10 M: a
+        200 MB upload at 1 s fits); an upload or append that would pass it is refused (422/413).
+    max_upload_samples : int
+        Most samples one upload may create over all its loops (``LOOPSCOPE_MAX_UPLOAD_SAMPLES``,
+        default 20 M).
+    max_append_samples : int
+        Most new samples one append may add (``LOOPSCOPE_MAX_APPEND_SAMPLES``, default 1 M,
+        11.6 days at 1 s).
+    max_interp_gap_s : float
+        Longest step between stored time stamps that is bridged by linear interpolation when
+        data are put on the loop's grid (``LOOPSCOPE_MAX_INTERP_GAP_S``, default 8 h, PI's
+        default CompMax); longer steps stay gaps (NaN).
+    max_pi_streams : int
+        Most streams in one PI Web API body (``LOOPSCOPE_MAX_PI_STREAMS``, default 1000).
     """
 
     db_url: str = "sqlite:///./var/loopscope.db"
@@ -119,6 +161,15 @@ class Settings:
     cors_origins: tuple[str, ...] = ()
     job_poll_s: float = 0.25
     max_analysis_samples: int = 100_000
+    header_timeout_s: float = 10.0
+    body_timeout_s: float = 30.0
+    max_connections: int = 1000
+    max_connections_per_client: int = 256
+    max_loop_samples: int = DEFAULT_MAX_LOOP_SAMPLES
+    max_upload_samples: int = 20_000_000
+    max_append_samples: int = 1_000_000
+    max_interp_gap_s: float = DEFAULT_MAX_INTERP_GAP_S
+    max_pi_streams: int = DEFAULT_MAX_PI_STREAMS
 
     @classmethod
     def from_env(cls, **overrides: object) -> Settings:
@@ -141,6 +192,8 @@ class Settings:
             "rolling_debounce_s": _env_float("LOOPSCOPE_ROLLING_DEBOUNCE_S", cls.rolling_debounce_s),
             "max_analysis_samples": _env_int("LOOPSCOPE_MAX_ANALYSIS_SAMPLES", cls.max_analysis_samples),
             "auth_fail_limit": _env_int("LOOPSCOPE_AUTH_FAIL_LIMIT", cls.auth_fail_limit),
+            **{name: (_env_float if isinstance(getattr(cls, name), float) else _env_int)(
+                _LIMIT_ENV[name], getattr(cls, name)) for name in _LIMIT_ENV},
             "cors_origins": tuple(
                 o.strip() for o in (env.get("LOOPSCOPE_CORS_ORIGINS") or "").split(",") if o.strip()
             ),
@@ -197,6 +250,15 @@ class Settings:
             raise SettingsError("max_parts and max_field_bytes must be >= 1")
         if self.auth_fail_limit < 1 or not self.auth_fail_window_s > 0:
             raise SettingsError(f"LOOPSCOPE_AUTH_FAIL_LIMIT must be >= 1, got {self.auth_fail_limit}")
+        for name, env_name in _LIMIT_ENV.items():
+            v = getattr(self, name)
+            if not (v > 0 and v < float("inf")):
+                raise SettingsError(f"{env_name} must be a positive number, got {v}")
+        if self.max_loop_samples < 1000:
+            raise SettingsError(f"LOOPSCOPE_MAX_LOOP_SAMPLES must be >= 1000, got {self.max_loop_samples}")
+        if self.max_connections_per_client > self.max_connections:
+            raise SettingsError(f"LOOPSCOPE_MAX_CONNECTIONS_PER_CLIENT ({self.max_connections_per_client}) must "
+                                f"not exceed LOOPSCOPE_MAX_CONNECTIONS ({self.max_connections})")
         if self.admin_token is not None and len(self.admin_token) < 16:
             raise SettingsError(
                 "LOOPSCOPE_ADMIN_TOKEN must be at least 16 characters (use `python -c "
