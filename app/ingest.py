@@ -35,11 +35,14 @@ from typing import IO, Any
 import numpy as np
 import pandas as pd
 
+from app.settings import DEFAULT_MAX_INTERP_GAP_S, DEFAULT_MAX_LOOP_SAMPLES, DEFAULT_MAX_PI_STREAMS
 from engine.errors import InputError
 from engine.types import LOOP_TYPES, MIN_SAMPLES, Loop
 
 __all__ = [
     "IngestError",
+    "TooManySamples",
+    "UploadTooLarge",
     "LoopReadError",
     "ReadResult",
     "RowBatch",
@@ -71,8 +74,6 @@ _GOOD_QUALITY = {"good", "g", "ok", "true", "valid", "normal", "gut", ""}
 MAX_HEADER_BYTES = 4 * 1024 * 1024
 #: Rows per chunk when reading; bounds memory on 200 MB files.
 CHUNK_ROWS = 100_000
-#: A resampled grid longer than this gets a coarser sampling time.
-MAX_GRID = 5_000_000
 #: Tolerance on the spacing of regular samples (fraction of ts).
 _REGULAR_TOL = 0.05
 #: In wide files a time step longer than this many ts is a gap, not filled.
@@ -81,6 +82,39 @@ _WIDE_MAX_GAP = 3.0
 
 class IngestError(ValueError):
     """A file is wholly unusable; the message names the file, the fault and the fix."""
+
+
+class TooManySamples(InputError):
+    """A loop's grid would hold more samples than allowed (``n`` of them); nothing was built."""
+
+    def __init__(self, message: str, n: int) -> None:
+        super().__init__(message)
+        self.n = n
+
+
+class UploadTooLarge(IngestError):
+    """A file's loops together need more samples than the caller allows (checked before gridding)."""
+
+    def __init__(self, message: str, n: int) -> None:
+        super().__init__(message)
+        self.n = n
+
+
+@dataclass(frozen=True)
+class _Limits:
+    """What one read may create: samples per loop, samples over all loops of the file, and the
+    longest step bridged by interpolation (settings max_loop_samples, max_upload_samples,
+    max_interp_gap_s)."""
+
+    max_samples: int = DEFAULT_MAX_LOOP_SAMPLES
+    max_total_samples: int | None = None
+    max_gap_s: float = DEFAULT_MAX_INTERP_GAP_S
+
+    def check_total(self, label: str, n: int) -> None:
+        if self.max_total_samples is not None and n > self.max_total_samples:
+            raise UploadTooLarge(f"file {label!r}: its loops would hold {n} samples, over the limit of "
+                                 f"{self.max_total_samples} samples for this upload (LOOPSCOPE_MAX_UPLOAD_SAMPLES); "
+                                 "export a shorter time range or fewer loops per file", n)
 
 
 @dataclass(frozen=True)
@@ -469,6 +503,16 @@ def _resample(t: np.ndarray, v: np.ndarray, grid: np.ndarray, max_gap: float) ->
     return out
 
 
+def _grid_of(times: np.ndarray, ts: float | None) -> tuple[float, int]:
+    """Sampling time (the median step unless given) and length of the uniform grid over sorted
+    unique ``times``: the one computation of a loop's grid size (checked before it is built)."""
+    steps = np.diff(times)
+    if ts is None:
+        ts = _nice_ts(float(np.median(steps))) if steps.size else 1.0
+    n = int(np.floor((float(times[-1]) - float(times[0])) / ts + 1e-9)) + 1 if times.size else 0
+    return ts, n
+
+
 def _nice_ts(ts: float) -> float:
     """Round a median spacing to 6 significant digits (jittered clocks)."""
     if not np.isfinite(ts) or ts <= 0:
@@ -484,6 +528,8 @@ def loop_from_series(
     loop_type: str | None = "other",
     notes: Iterable[str] = (),
     max_gap: float | None = None,
+    max_gap_s: float | None = DEFAULT_MAX_INTERP_GAP_S,
+    max_samples: int | None = DEFAULT_MAX_LOOP_SAMPLES,
 ) -> Loop:
     """Grid per-role time-value series into a :class:`Loop`.
 
@@ -504,8 +550,14 @@ def loop_from_series(
         Remarks carried into ``Loop.notes``.
     max_gap : float, optional
         Steps longer than this many sampling times are left as gaps instead
-        of being interpolated. Default: no limit (compressed archives store long
-        straight segments as two points).
+        of being interpolated. Default: no limit in samples (compressed archives
+        store long straight segments as two points).
+    max_gap_s : float, optional
+        Steps longer than this many seconds are always left as gaps (NaN), never
+        interpolated (default 8 h, ``LOOPSCOPE_MAX_INTERP_GAP_S``); None: no limit.
+    max_samples : int, optional
+        Most samples the loop's grid may hold (``LOOPSCOPE_MAX_LOOP_SAMPLES``);
+        checked before the grid is built. None: no limit.
 
     Returns
     -------
@@ -514,7 +566,8 @@ def loop_from_series(
     Raises
     ------
     engine.errors.InputError
-        No PV or OP, or too few samples.
+        No PV or OP, or too few samples; :class:`TooManySamples` when the grid
+        would hold more than ``max_samples``.
     """
     out_notes = list(notes)
     if loop_type is None:
@@ -545,25 +598,25 @@ def loop_from_series(
     steps = np.diff(times)
     regular = True
     ts_given = ts is not None
-    if ts is None:
-        ts = _nice_ts(float(np.median(steps))) if steps.size else 1.0
+    ts, n = _grid_of(times, ts)
     if steps.size:
         regular = bool(np.all(np.abs(steps - ts) <= _REGULAR_TOL * ts))
     t0, t1 = float(times[0]), float(times[-1])
-    n = int(np.floor((t1 - t0) / ts + 1e-9)) + 1
-    if n > MAX_GRID:
-        new_ts = _nice_ts((t1 - t0) / (MAX_GRID - 1))
-        out_notes.append(f"the record spans {t1 - t0:.0f} s; sampling time raised from {ts:g} s to {new_ts:g} s "
-                         f"to keep at most {MAX_GRID} samples")
-        ts, regular = new_ts, False
-        n = int(np.floor((t1 - t0) / ts + 1e-9)) + 1
+    if max_samples is not None and n > max_samples:
+        raise TooManySamples(
+            f"loop {name!r}: its time stamps span {t1 - t0:.6g} s, {n} samples at ts = {ts:g} s, over the limit "
+            f"of {max_samples} samples per loop (LOOPSCOPE_MAX_LOOP_SAMPLES); export a shorter time range or "
+            "give a coarser sampling time (--ts, the ts field)", n)
     if regular and all(merged[r][0].size == times.size for r in merged):
         # every role on every (regular) time stamp: keep the samples as they are
         values = {r: merged[r][1] for r in merged}
     else:
         grid = t0 + ts * np.arange(n)
-        gap = np.inf if max_gap is None else max_gap * ts
+        gap = min(np.inf if max_gap is None else max_gap * ts, np.inf if max_gap_s is None else max_gap_s)
         values = {r: _resample(merged[r][0], merged[r][1], grid, gap) for r in merged}
+        if steps.size and float(steps.max()) > gap and (max_gap is None or gap < max_gap * ts):
+            out_notes.append(f"steps between time stamps longer than {gap:g} s (the longest {float(steps.max()):g} s) "
+                             "are left as gaps, not interpolated (LOOPSCOPE_MAX_INTERP_GAP_S)")
         if not regular:
             lo, hi = float(steps.min()), float(steps.max())
             mult = steps / ts
@@ -725,6 +778,9 @@ def read_loops(
     mapping: str | Mapping[str, Any] | None = None,
     ts: float | None = None,
     loop_type: str | None = None,
+    max_samples: int | None = DEFAULT_MAX_LOOP_SAMPLES,
+    max_total_samples: int | None = None,
+    max_gap_s: float | None = DEFAULT_MAX_INTERP_GAP_S,
 ) -> ReadResult:
     """Read every loop of one CSV file (wide, multi-loop wide or long).
 
@@ -743,6 +799,15 @@ def read_loops(
     loop_type : str, optional
         One of :data:`engine.types.LOOP_TYPES`. Default: read from each loop's
         ISA-5.1 tag (LIC101 is a level loop, with a note saying so), else ``'other'``.
+    max_samples : int, optional
+        Most samples per loop (a longer loop is an error of that loop, see
+        :func:`loop_from_series`).
+    max_total_samples : int, optional
+        Most samples over all loops of the file: checked before any loop is
+        gridded (:class:`UploadTooLarge`), so a few sparse rows cannot make
+        millions of samples.
+    max_gap_s : float, optional
+        Longest step bridged by interpolation; longer steps stay gaps.
 
     Returns
     -------
@@ -755,18 +820,20 @@ def read_loops(
     IngestError
         The file is unusable as a whole (empty, binary, no PV/OP columns, no
         loop could be built); the message names the file and the fix.
+        :class:`UploadTooLarge` (a subclass) when over ``max_total_samples``.
     """
     label = _label(path_or_file)
     lt = _validate_args(ts, loop_type)
+    limits = _Limits(max_samples, max_total_samples, np.inf if max_gap_s is None else max_gap_s)
     roles_map = parse_mapping(mapping)
     d = _sniff(path_or_file, label)
     low = [_norm(h) for h in d.header]
     has_tag = any(h in _TAG_NAMES for h in low)
     has_value = any(h in _VALUE_NAMES for h in low)
     if has_tag and has_value:
-        result = _read_long(path_or_file, d, label, name, roles_map, ts, lt)
+        result = _read_long(path_or_file, d, label, name, roles_map, ts, lt, limits)
     else:
-        result = _read_wide(path_or_file, d, label, name, roles_map, ts, lt)
+        result = _read_wide(path_or_file, d, label, name, roles_map, ts, lt, limits)
     if not result.loops:
         if len(result.errors) == 1:
             raise IngestError(f"file {label!r}: {result.errors[0].message}")
@@ -866,7 +933,7 @@ def _clock_column(d: _Dialect, time_idx: int | None) -> int | None:
 
 
 def _read_wide(src: Any, d: _Dialect, label: str, name: str | None, roles_map: dict[str, Any] | None,
-               ts: float | None, lt: str) -> ReadResult:
+               ts: float | None, lt: str, limits: _Limits = _Limits()) -> ReadResult:
     time_idx, specs, errors = _wide_specs(d, label, name, roles_map)
     file_notes: list[str] = []  # about the data: copied into each loop's notes
     info = list(d.notes)  # about the file's format: in ReadResult.notes only
@@ -922,6 +989,9 @@ def _read_wide(src: Any, d: _Dialect, label: str, name: str | None, roles_map: d
         if chunks:
             cols_data[i] = np.concatenate(chunks)
         del chunks
+    if limits.max_total_samples is not None:
+        finite = t[np.isfinite(t)]
+        limits.check_total(label, len(specs) * _grid_of(np.unique(finite), step)[1])
     loops: list[Loop] = []
     for loop_name, cols in specs:
         names = {d.header[i] for i in cols.values()}
@@ -930,7 +1000,8 @@ def _read_wide(src: Any, d: _Dialect, label: str, name: str | None, roles_map: d
         try:
             # all roles share the rows: merge times once, through the pv series' notes
             loops.append(loop_from_series(series, name=loop_name, ts=step if step else None, loop_type=lt,
-                                          notes=notes, max_gap=_WIDE_MAX_GAP))
+                                          notes=notes, max_gap=_WIDE_MAX_GAP, max_gap_s=limits.max_gap_s,
+                                          max_samples=limits.max_samples))
         except InputError as exc:
             errors.append(LoopReadError(label, loop_name, str(exc)))
     return ReadResult(loops, errors, tuple(dict.fromkeys(info + file_notes)))
@@ -1048,12 +1119,19 @@ def _long_groups(src: Any, d: _Dialect, label: str, name: str | None, roles_map:
 
 
 def _read_long(src: Any, d: _Dialect, label: str, name: str | None, roles_map: dict[str, Any] | None,
-               ts: float | None, lt: str) -> ReadResult:
+               ts: float | None, lt: str, limits: _Limits = _Limits()) -> ReadResult:
     groups, errors, notes = _long_groups(src, d, label, name, roles_map)
+    if limits.max_total_samples is not None:
+        total = 0
+        for series in groups.values():
+            stamps = np.concatenate([t for t, _ in series.values()])
+            total += _grid_of(np.unique(stamps[np.isfinite(stamps)]), ts)[1]
+        limits.check_total(label, total)
     loops: list[Loop] = []
     for lp, series in groups.items():
         try:
-            loops.append(loop_from_series(series, name=lp, ts=ts, loop_type=lt, notes=notes))
+            loops.append(loop_from_series(series, name=lp, ts=ts, loop_type=lt, notes=notes,
+                                          max_gap_s=limits.max_gap_s, max_samples=limits.max_samples))
         except InputError as exc:
             errors.append(LoopReadError(label, lp, str(exc)))
     return ReadResult(loops, errors, tuple(dict.fromkeys(list(d.notes) + notes)))
@@ -1159,12 +1237,13 @@ def _read_long_raw(src: Any, d: _Dialect, label: str, roles_map: dict[str, Any] 
     return RowBatch(lp, series, tuple(dict.fromkeys(out_notes)))
 
 
-def append_rows(loop: Loop, batch: RowBatch) -> Loop:
+def append_rows(loop: Loop, batch: RowBatch, *, max_gap_s: float | None = DEFAULT_MAX_INTERP_GAP_S) -> Loop:
     """Extend a loop with appended rows on its own grid.
 
     Rows at or before the loop's last sample are ignored (they are already
     stored); the new samples continue the loop's grid (``t0 + k ts``) by
-    linear interpolation. Roles missing from the batch continue as NaN.
+    linear interpolation, except across steps longer than ``max_gap_s``
+    seconds, which stay gaps (NaN). Roles missing from the batch continue as NaN.
 
     Parameters
     ----------
@@ -1194,7 +1273,7 @@ def append_rows(loop: Loop, batch: RowBatch) -> Loop:
             if old is not None:
                 t = np.concatenate([[t_end], t[t > t_end]])
                 v = np.concatenate([[old[-1]], v[batch.series[role][0] > t_end]])
-            add = _resample(t, v, grid, np.inf)
+            add = _resample(t, v, grid, np.inf if max_gap_s is None else max_gap_s)
         else:
             add = np.full(k, np.nan)
         if old is None:
@@ -1208,7 +1287,8 @@ def append_rows(loop: Loop, batch: RowBatch) -> Loop:
                 loop_type=loop.loop_type, t0=loop.t0, notes=tuple(notes))
 
 
-def read_pi_webapi(json_obj: Mapping[str, Any] | str | bytes, tag_roles: Mapping[str, str]) -> RowBatch:
+def read_pi_webapi(json_obj: Mapping[str, Any] | str | bytes, tag_roles: Mapping[str, str], *,
+                   max_streams: int = DEFAULT_MAX_PI_STREAMS) -> RowBatch:
     """Parse a PI Web API ``streamsets/recorded`` response.
 
     Parameters
@@ -1218,17 +1298,22 @@ def read_pi_webapi(json_obj: Mapping[str, Any] | str | bytes, tag_roles: Mapping
         [{"Timestamp": ..., "Value": ..., "Good": ...}, ...]}, ...]}``.
     tag_roles : mapping
         Stream name, path or WebId -> role (``sp``, ``pv``, ``op``, ``mv``).
+    max_streams : int
+        Most streams the response may hold (``LOOPSCOPE_MAX_PI_STREAMS``).
 
     Returns
     -------
     RowBatch
         Values that are not ``Good`` or not numeric (digital states such as
-        ``{"Name": "I/O Timeout"}``) are NaN.
+        ``{"Name": "I/O Timeout"}``) are NaN. Several streams of one role are
+        merged (a stamp given twice is averaged). Time stamps are parsed once
+        per role, not per stream: linear time in the size of the response.
 
     Raises
     ------
     IngestError
-        Not a streamset response, or no stream matches ``tag_roles``.
+        Not a streamset response, more than ``max_streams`` streams, or no
+        stream matches ``tag_roles``.
     """
     if isinstance(json_obj, (str, bytes)):
         try:
@@ -1237,6 +1322,10 @@ def read_pi_webapi(json_obj: Mapping[str, Any] | str | bytes, tag_roles: Mapping
             raise IngestError(f"PI Web API response is not valid JSON ({exc.msg})") from None
     if not isinstance(json_obj, Mapping) or not isinstance(json_obj.get("Items"), list):
         raise IngestError("PI Web API response has no 'Items' list; query streamsets/recorded")
+    if len(json_obj["Items"]) > max_streams:
+        raise IngestError(f"PI Web API response holds {len(json_obj['Items'])} streams, over the limit of "
+                          f"{max_streams} (LOOPSCOPE_MAX_PI_STREAMS); query only the loop's SP, PV, OP and MV "
+                          "streams")
     roles = {}
     for key, r in tag_roles.items():
         rr = _ROLE_ALIASES.get(str(r).strip().lower())
@@ -1246,6 +1335,11 @@ def read_pi_webapi(json_obj: Mapping[str, Any] | str | bytes, tag_roles: Mapping
     series: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     notes: list[str] = []
     loop_name: str | None = None
+    # Stamps and values gathered per role; parsed and merged once per role after the loop
+    # (a pandas call per stream made 300,000 duplicate streams take 10 minutes).
+    stamps_of: dict[str, list[str]] = {}
+    vals_of: dict[str, list[np.ndarray]] = {}
+    bad_of: dict[str, int] = {}
     for stream in json_obj["Items"]:
         if not isinstance(stream, Mapping):
             continue
@@ -1264,12 +1358,16 @@ def read_pi_webapi(json_obj: Mapping[str, Any] | str | bytes, tag_roles: Mapping
                 n_bad += 1
                 continue
             vals[k] = float(v)
-        t, _fmt = _datetime_seconds(pd.Series(stamps, dtype=object))
-        if n_bad:
-            notes.append(f"{role}: {n_bad} PI values not good or not numeric; treated as missing")
-        series[role] = _merge_times(t, vals, role, notes)
+        stamps_of.setdefault(role, []).extend(stamps)
+        vals_of.setdefault(role, []).append(vals)
+        bad_of[role] = bad_of.get(role, 0) + n_bad
         m = _TAGGED.match(str(stream.get("Name", "")))
         loop_name = loop_name or (m.group("tag") if m else None)
+    for role, stamps in stamps_of.items():
+        t, _fmt = _datetime_seconds(pd.Series(stamps, dtype=object))
+        if bad_of[role]:
+            notes.append(f"{role}: {bad_of[role]} PI values not good or not numeric; treated as missing")
+        series[role] = _merge_times(t, np.concatenate(vals_of[role]), role, notes)
     if not series:
         raise IngestError(f"PI Web API response: no stream named {sorted(roles)}; check tag_roles")
     return RowBatch(loop_name, series, tuple(dict.fromkeys(notes)))

@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from app.settings import DEFAULT_MAX_INTERP_GAP_S, DEFAULT_MAX_LOOP_SAMPLES, DEFAULT_MAX_PI_STREAMS
 from app.store import LoopFiles, Store, _clean, loop_key, new_id
 
 __all__ = [
@@ -43,18 +44,40 @@ __all__ = [
     "JobRunner",
     "PARSE_IN_CHILD_BYTES",
     "UnusableData",
+    "TooLarge",
+    "DataLimits",
 ]
 
 log = logging.getLogger("loopscope.jobs")
 
-#: Most new samples one append may add (a larger jump is a wrong time column, not data).
-MAX_APPEND_SAMPLES = 5_000_000
 #: Files larger than this are parsed in a child process (see module notes).
 PARSE_IN_CHILD_BYTES = 16 * 1024 * 1024
+#: A smaller file whose loops need more samples than this is parsed again in a child: the
+#: server process never grids more (a few sparse rows may stand for millions of samples).
+PARSE_IN_PROCESS_SAMPLES = 2_000_000
 
 
 class UnusableData(ValueError):
     """Nothing usable in what was sent (the message says why, per file); a 422."""
+
+
+class TooLarge(UnusableData):
+    """What was sent would create more samples than the limits allow; a 413."""
+
+
+@dataclass(frozen=True)
+class DataLimits:
+    """How much data one upload or append may create (the settings of the same names)."""
+
+    max_loop_samples: int = DEFAULT_MAX_LOOP_SAMPLES
+    max_upload_samples: int = 20_000_000
+    max_append_samples: int = 1_000_000
+    max_interp_gap_s: float = DEFAULT_MAX_INTERP_GAP_S
+    max_pi_streams: int = DEFAULT_MAX_PI_STREAMS
+
+    @classmethod
+    def from_settings(cls, settings: Any) -> DataLimits:
+        return cls(**{f: getattr(settings, f) for f in cls.__dataclass_fields__})
 
 
 def analyse_loop(loop: Any) -> dict:
@@ -82,18 +105,27 @@ def analyse_loop(loop: Any) -> dict:
 
 
 def parse_file(path: str, data_dir: str, version: str, part: str, *, name: str | None,
-               mapping: Any, ts: float | None, loop_type: str | None) -> dict:
+               mapping: Any, ts: float | None, loop_type: str | None, max_samples: int | None = None,
+               max_total_samples: int | None = None, max_gap_s: float | None = None) -> dict:
     """Read one uploaded file with ``app.ingest.read_loops`` and write each loop as Parquet.
 
     Returns small metadata only (it may cross a process boundary):
-    ``{"loops": [row, ...], "errors": [str, ...], "notes": [str, ...], "error": str | None}``.
+    ``{"loops": [row, ...], "errors": [str, ...], "notes": [str, ...], "error": str | None,
+    "too_large": int | None}`` (``too_large``: the samples the file needs, over ``max_total_samples``).
     """
-    from app.ingest import IngestError, read_loops
+    from app.ingest import IngestError, UploadTooLarge, read_loops
 
+    limits: dict[str, Any] = {"max_total_samples": max_total_samples}
+    if max_samples is not None:
+        limits["max_samples"] = max_samples
+    if max_gap_s is not None:
+        limits["max_gap_s"] = max_gap_s
     try:
-        res = read_loops(path, name=name, mapping=mapping, ts=ts, loop_type=loop_type)
+        res = read_loops(path, name=name, mapping=mapping, ts=ts, loop_type=loop_type, **limits)
+    except UploadTooLarge as e:
+        return {"loops": [], "errors": [], "notes": [], "error": str(e), "too_large": e.n}
     except (IngestError, ValueError) as e:
-        return {"loops": [], "errors": [], "notes": [], "error": str(e)}
+        return {"loops": [], "errors": [], "notes": [], "error": str(e), "too_large": None}
     files = LoopFiles(pathlib.Path(data_dir))
     rows = []
     for lp in res.loops:
@@ -103,10 +135,32 @@ def parse_file(path: str, data_dir: str, version: str, part: str, *, name: str |
                      "t0": float(lp.t0), "t_end": float(lp.t0 + lp.ts * (lp.n - 1)), "n": int(lp.n),
                      "version": version, "notes": list(lp.notes)})
     errors = [f"{e.loop}: {e.message}" if hasattr(e, "message") else str(e) for e in res.errors]
-    return {"loops": rows, "errors": errors, "notes": [str(n) for n in res.notes], "error": None}
+    return {"loops": rows, "errors": errors, "notes": [str(n) for n in res.notes], "error": None,
+            "too_large": None}
 
 
 _CHILD_CTX: Any = None
+
+
+def _exit_with_server(server_alive: Any) -> None:
+    """Initializer of a parse child: exit at once when the server process is gone.
+
+    ``server_alive`` is the read end of a pipe whose only write end the server holds: it
+    reads EOF when the server dies, even by kill -9. Without this the child outlived a
+    killed server (blocked on its call queue, whose write end it holds itself), and with it
+    the forkserver, which waits for all its children (they hold its "alive" pipe), and the
+    resource tracker: three processes, ~210 MB, forever.
+    """
+    import os
+
+    def watch() -> None:
+        try:
+            server_alive.poll(None)  # returns at EOF: nothing is ever written
+        except (OSError, EOFError):
+            pass
+        os._exit(70)
+
+    threading.Thread(target=watch, name="loopscope-server-watch", daemon=True).start()
 
 
 def _parse_in_child(*args: Any, **kwargs: Any) -> dict:
@@ -114,15 +168,21 @@ def _parse_in_child(*args: Any, **kwargs: Any) -> dict:
 
     Children fork from a forkserver that has imported pandas and the readers once, so each
     big upload pays milliseconds, not an interpreter start (and nothing forks the threaded
-    server process itself).
+    server process itself). The child exits when the server dies (:func:`_exit_with_server`).
     """
     global _CHILD_CTX
     if _CHILD_CTX is None:
         ctx = multiprocessing.get_context("forkserver")
         ctx.set_forkserver_preload(["app.jobs", "app.ingest"])
         _CHILD_CTX = ctx
-    with concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=_CHILD_CTX) as ex:
-        return ex.submit(parse_file, *args, **kwargs).result()
+    alive_r, alive_w = _CHILD_CTX.Pipe(duplex=False)
+    try:
+        with concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=_CHILD_CTX,
+                                                    initializer=_exit_with_server, initargs=(alive_r,)) as ex:
+            return ex.submit(parse_file, *args, **kwargs).result()
+    finally:
+        alive_r.close()
+        alive_w.close()
 
 
 @dataclass(frozen=True)
@@ -137,7 +197,8 @@ class AcceptedFiles:
 
 def accept_files(store: Store, data_dir: pathlib.Path, paths: Sequence[tuple[str, pathlib.Path]], *,
                  mapping: Any = None, ts: float | None = None, loop_type: str | None = None,
-                 kind: str = "upload", dataset_id: str | None = None) -> AcceptedFiles:
+                 kind: str = "upload", dataset_id: str | None = None,
+                 limits: DataLimits = DataLimits()) -> AcceptedFiles:
     """Ingest uploaded files (already fsync'd on disk), store their loops, queue their analysis.
 
     Parameters
@@ -147,60 +208,101 @@ def accept_files(store: Store, data_dir: pathlib.Path, paths: Sequence[tuple[str
 
     Raises
     ------
+    TooLarge
+        The files' loops would hold more than ``limits.max_upload_samples`` samples; nothing
+        of the upload is kept.
     UnusableData
         No file held a usable loop (the message lists each file's reason).
     """
+    fresh = dataset_id is None
     dataset_id = dataset_id or new_id()
     outcomes: list[dict] = []
     rows: dict[str, dict] = {}
-    for i, (shown, path) in enumerate(paths):
-        part = f"part-{i:06d}"
-        kwargs = {"name": None, "mapping": mapping, "ts": ts, "loop_type": loop_type}
-        try:
-            size = path.stat().st_size
-            if size > PARSE_IN_CHILD_BYTES:
-                res = _parse_in_child(str(path), str(data_dir), dataset_id, part, **kwargs)
-            else:
-                res = parse_file(str(path), str(data_dir), dataset_id, part, **kwargs)
-        finally:
-            path.unlink(missing_ok=True)
-        names = [r["name"] for r in res["loops"]]
-        for r in res["loops"]:
-            if r["name"] in rows:  # the same loop in two files: the parts are read together
-                prev = rows[r["name"]]
-                r = {**r, "t0": min(prev["t0"], r["t0"]), "t_end": max(prev["t_end"], r["t_end"]),
-                     "n": prev["n"] + r["n"]}
-            rows[r["name"]] = r
-        err = res["error"]
-        if err is None and res["errors"]:
-            err = "; ".join(res["errors"]) if not names else None
-        outcomes.append({"file": shown, "loops": names, "error": err,
-                         "notes": res["notes"] + ([f"skipped: {e}" for e in res["errors"]] if names else [])})
+    budget = limits.max_upload_samples
+    try:
+        for i, (shown, path) in enumerate(paths):
+            part = f"part-{i:06d}"
+            kwargs = {"name": None, "mapping": mapping, "ts": ts, "loop_type": loop_type,
+                      "max_samples": limits.max_loop_samples, "max_gap_s": limits.max_interp_gap_s}
+            try:
+                if path.stat().st_size > PARSE_IN_CHILD_BYTES:
+                    res = _parse_in_child(str(path), str(data_dir), dataset_id, part, max_total_samples=budget,
+                                          **kwargs)
+                else:
+                    res = parse_file(str(path), str(data_dir), dataset_id, part,
+                                     max_total_samples=min(budget, PARSE_IN_PROCESS_SAMPLES), **kwargs)
+                    if res["too_large"] is not None and res["too_large"] <= budget:
+                        res = _parse_in_child(str(path), str(data_dir), dataset_id, part,
+                                              max_total_samples=budget, **kwargs)
+            finally:
+                path.unlink(missing_ok=True)
+            if res["too_large"] is not None:
+                raise TooLarge(f"{shown}: {res['error']}")
+            budget -= sum(r["n"] for r in res["loops"])
+            _account(outcomes, rows, shown, res)
+    except BaseException:
+        if fresh:  # nothing of a refused upload stays on disk
+            LoopFiles(data_dir).remove_version(dataset_id)
+        raise
     if not rows:
         raise UnusableData("; ".join(f"{o['file']}: {o['error']}" for o in outcomes) or "no files in the upload")
     job_id = store.accept_dataset(dataset_id, outcomes, list(rows.values()), kind=kind)
     return AcceptedFiles(dataset_id=dataset_id, job_id=job_id, loops=list(rows), files=outcomes)
 
 
+def _account(outcomes: list[dict], rows: dict[str, dict], shown: str, res: dict) -> None:
+    """Record one parsed file's outcome and loop rows (the same loop in two files: read together)."""
+    names = [r["name"] for r in res["loops"]]
+    for r in res["loops"]:
+        if r["name"] in rows:  # the same loop in two files: the parts are read together
+            prev = rows[r["name"]]
+            r = {**r, "t0": min(prev["t0"], r["t0"]), "t_end": max(prev["t_end"], r["t_end"]),
+                 "n": prev["n"] + r["n"]}
+        rows[r["name"]] = r
+    err = res["error"]
+    if err is None and res["errors"]:
+        err = "; ".join(res["errors"]) if not names else None
+    outcomes.append({"file": shown, "loops": names, "error": err,
+                     "notes": res["notes"] + ([f"skipped: {e}" for e in res["errors"]] if names else [])})
+
+
 def append_samples(store: Store, files: LoopFiles, loop: str, path: pathlib.Path, *, content_type: str,
                    mapping: Any = None, tag_roles: dict | None = None, window_s: float,
-                   debounce_s: float) -> dict:
+                   debounce_s: float, limits: DataLimits = DataLimits()) -> dict:
     """Append a historian's rows (CSV, or a PI Web API streamsets/recorded body) to ``loop``.
 
     The rows continue the loop's grid (``app.ingest.append_rows``); the new samples are
     written as a durable Parquet part before the loop's row count is committed and its
-    rolling analysis (re)queued. Returns ``{appended, n, job_id, not_before, notes}``.
+    rolling analysis (re)queued. The body is parsed before the loop's append lock is
+    taken (a slow body never holds up the loop's other appends). Returns
+    ``{appended, n, job_id, not_before, notes}``.
 
     Raises
     ------
     KeyError
         Unknown loop.
+    TooLarge
+        More than ``limits.max_append_samples`` new samples, or the loop would pass
+        ``limits.max_loop_samples``; the loop is left as it was.
     UnusableData
         Unparseable body.
     """
+    from app.ingest import IngestError, read_pi_webapi, read_rows
+
+    try:
+        if "json" in content_type:
+            roles = tag_roles or {f"{loop}.{r}": r.lower() for r in ("SP", "PV", "OP", "MV", "POS")}
+            roles = {k: ("mv" if str(v).lower() == "pos" else v) for k, v in roles.items()}
+            batch = read_pi_webapi(path.read_bytes(), roles, max_streams=limits.max_pi_streams)
+        else:
+            batch = read_rows(str(path), loop=loop, mapping=mapping)
+    except (IngestError, ValueError) as e:
+        raise UnusableData(str(e)) from None
+    finally:
+        path.unlink(missing_ok=True)
     with _append_lock(loop):
-        return _append_locked(store, files, loop, path, content_type=content_type, mapping=mapping,
-                              tag_roles=tag_roles, window_s=window_s, debounce_s=debounce_s)
+        return _append_locked(store, files, loop, batch, window_s=window_s, debounce_s=debounce_s,
+                              limits=limits)
 
 
 _APPEND_LOCKS: dict[str, threading.Lock] = {}
@@ -215,34 +317,29 @@ def _append_lock(loop: str) -> threading.Lock:
         return _APPEND_LOCKS.setdefault(loop, threading.Lock())
 
 
-def _append_locked(store: Store, files: LoopFiles, loop: str, path: pathlib.Path, *, content_type: str,
-                   mapping: Any, tag_roles: dict | None, window_s: float, debounce_s: float) -> dict:
-    from app.ingest import IngestError, append_rows, read_pi_webapi, read_rows
+def _append_locked(store: Store, files: LoopFiles, loop: str, batch: Any, *, window_s: float,
+                   debounce_s: float, limits: DataLimits) -> dict:
+    from app.ingest import append_rows
 
     rec = store.get_loop(loop)
     if rec is None:
         raise KeyError(loop)
-    try:
-        if "json" in content_type:
-            roles = tag_roles or {f"{loop}.{r}": r.lower() for r in ("SP", "PV", "OP", "MV", "POS")}
-            roles = {k: ("mv" if str(v).lower() == "pos" else v) for k, v in roles.items()}
-            batch = read_pi_webapi(path.read_bytes(), roles)
-        else:
-            batch = read_rows(str(path), loop=loop, mapping=mapping)
-    except (IngestError, ValueError) as e:
-        raise UnusableData(str(e)) from None
-    finally:
-        path.unlink(missing_ok=True)
     last = max((float(t[-1]) for t, _ in batch.series.values() if len(t)), default=rec.t_end)
-    if not np.isfinite(last) or (last - rec.t_end) / rec.ts > MAX_APPEND_SAMPLES:
-        raise UnusableData(
-            f"the appended rows end at t = {last:g} s, {(last - rec.t_end) / rec.ts:.3g} samples after loop "
-            f"{loop!r}'s last sample (t = {rec.t_end:g} s, ts = {rec.ts:g} s); at most {MAX_APPEND_SAMPLES} "
-            "new samples per append: check the time column (seconds vs. milliseconds, time zone)")
+    new = (last - rec.t_end) / rec.ts if np.isfinite(last) else np.inf
+    if new > limits.max_append_samples:
+        raise TooLarge(
+            f"the appended rows end at t = {last:g} s, {new:.3g} samples after loop {loop!r}'s last sample "
+            f"(t = {rec.t_end:g} s, ts = {rec.ts:g} s); at most {limits.max_append_samples} new samples per "
+            "append (LOOPSCOPE_MAX_APPEND_SAMPLES): check the time column (seconds vs. milliseconds, time "
+            "zone), or send the rows in several appends; nothing was appended")
+    if new >= 1 and rec.n + int(new) > limits.max_loop_samples:
+        raise TooLarge(
+            f"loop {loop!r} holds {rec.n} samples; {int(new)} more would pass the limit of "
+            f"{limits.max_loop_samples} samples per loop (LOOPSCOPE_MAX_LOOP_SAMPLES); nothing was appended")
     # append_rows only needs the loop's grid and its last samples: read a short tail.
     tail = files.loop(rec, window_s=100 * rec.ts)
     try:
-        longer = append_rows(tail, batch)
+        longer = append_rows(tail, batch, max_gap_s=limits.max_interp_gap_s)
     except ValueError as e:  # engine InputError and friends: the rows do not fit the loop
         raise UnusableData(f"the appended rows do not fit loop {loop!r}: {e}") from None
     k = longer.n - tail.n

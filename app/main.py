@@ -154,6 +154,10 @@ def create_app(settings: Settings | None = None, *, analyse: Callable[[Any], dic
         swept = await run_in_threadpool(lambda: files.sweep(store.dataset_ids()))
         if swept:
             log.info("removed %d uncommitted upload(s) left by a crash", swept)
+        # ... and appended parts written just before a crash, never recorded in the database.
+        orphans = await run_in_threadpool(lambda: files.reconcile(store.loop_records()))
+        if orphans:
+            log.info("removed %d unrecorded append(s) left by a crash", orphans)
         if settings.admin_token:
             tid = await run_in_threadpool(tokens.register, settings.admin_token, "admin", "env-admin")
             await run_in_threadpool(store.revoke_label, "env-admin", tid)

@@ -248,6 +248,10 @@ def _loop_record(row: Any) -> LoopRecord:
     )
 
 
+#: Parts written by an append (app.jobs): part-<time ns, 20 digits>-<8 hex>.
+_APPEND_PART = re.compile(r"part-\d{20}-[0-9a-f]{8}")
+
+
 def loop_key(name: str) -> str:
     """A file-system-safe directory name for a loop (any tag text is allowed as a loop name)."""
     safe = re.sub(r"[^A-Za-z0-9_.-]", "_", name)[:80].strip(".") or "loop"
@@ -420,6 +424,11 @@ class Store:
     def dataset_ids(self) -> set[str]:
         with self.engine.connect() as conn:
             return {r[0] for r in conn.execute(select(datasets.c.id))}
+
+    def loop_records(self) -> list[LoopRecord]:
+        """Every loop's metadata row (start-up reconciliation of the loop files)."""
+        with self.engine.connect() as conn:
+            return [_loop_record(r) for r in conn.execute(select(loops).order_by(loops.c.name))]
 
     def loop_names(self) -> list[str]:
         with self.engine.connect() as conn:
@@ -626,6 +635,46 @@ class LoopFiles:
                         tmp.unlink(missing_ok=True)
             if loop_dir.is_dir() and not any(loop_dir.iterdir()):
                 loop_dir.rmdir()
+        return removed
+
+    def remove_version(self, version: str) -> None:
+        """Delete every loop's files of one (uncommitted) version: a refused upload's parts."""
+        import shutil
+
+        for loop_dir in self.root.iterdir() if self.root.is_dir() else ():
+            vdir = loop_dir / version
+            if vdir.is_dir():
+                shutil.rmtree(vdir, ignore_errors=True)
+                if not any(loop_dir.iterdir()):
+                    loop_dir.rmdir()
+
+    def reconcile(self, records: Iterable[LoopRecord]) -> int:
+        """Remove appended parts the database never recorded; returns how many. Run at start only.
+
+        An append writes its part (durably) and then commits the loop's new length and end; a
+        crash between the two leaves a part whose samples all lie after the loop's recorded
+        end. Left in place it would double the series and make a retried append a no-op
+        ("appended: 0"). Upload parts belong to committed versions and are kept.
+        """
+        import pyarrow.parquet as pq
+
+        removed = 0
+        for rec in records:
+            d = self._dir(rec.key, rec.version)
+            before = removed
+            for f in d.glob("part-*.parquet") if d.is_dir() else ():
+                if not _APPEND_PART.fullmatch(f.stem):
+                    continue
+                try:
+                    t = pq.read_table(f, columns=["t"])["t"].to_numpy()
+                    first = float(np.nanmin(t)) if t.size else np.inf
+                except Exception:  # noqa: BLE001 - an unreadable part is as good as absent
+                    first = np.inf
+                if first > rec.t_end + 0.5 * rec.ts:
+                    f.unlink(missing_ok=True)
+                    removed += 1
+            if removed > before:
+                fsync_dir(d)
         return removed
 
     def write_part(self, key: str, version: str, part: str, loop: Any) -> pathlib.Path:

@@ -12,6 +12,7 @@ stored durably (``app.jobs.accept_files``) before the 202 reply.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import pathlib
@@ -25,7 +26,7 @@ from fastapi.concurrency import run_in_threadpool
 from python_multipart.multipart import MultipartParser, parse_options_header
 
 from app.auth import Admin
-from app.jobs import UnusableData, accept_files
+from app.jobs import DataLimits, TooLarge, UnusableData, accept_files
 from app.routers import API_PREFIX, ERRORS, SettingsDep, StoreDep
 from app.schemas import DatasetAccepted, FileOutcome, Problem
 
@@ -104,12 +105,16 @@ class _Sink:
         self._fh: Any = None
         self._field: str | None = None
         self._buf = bytearray()
+        self.ended = False  # the closing boundary was read
 
     def callbacks(self) -> dict:
         return {"on_part_begin": self.on_part_begin, "on_header_field": self.on_header_field,
                 "on_header_value": self.on_header_value, "on_header_end": self.on_header_end,
                 "on_headers_finished": self.on_headers_finished, "on_part_data": self.on_part_data,
-                "on_part_end": self.on_part_end}
+                "on_part_end": self.on_part_end, "on_end": self.on_end}
+
+    def on_end(self) -> None:
+        self.ended = True
 
     def on_part_begin(self) -> None:
         self.parts += 1
@@ -211,7 +216,8 @@ def new_tmp_dir(data_dir: pathlib.Path) -> pathlib.Path:
     "", status_code=status.HTTP_202_ACCEPTED, response_model=DatasetAccepted,
     summary="Upload CSV files (multipart, streamed to disk)", openapi_extra={"requestBody": _UPLOAD_SCHEMA},
     responses={403: {"model": Problem, "description": "read-only token"},
-               413: {"model": Problem, "description": "over the size limit, too many parts"},
+               413: {"model": Problem, "description": "over the size limit, too many parts, more samples "
+                     "than LOOPSCOPE_MAX_UPLOAD_SAMPLES"},
                422: {"model": Problem, "description": "no usable loop in the files (the reason per file)"},
                507: {"model": Problem, "description": "the data directory is full"}})
 async def upload(request: Request, store: StoreDep, settings: SettingsDep, _who: Admin) -> DatasetAccepted:
@@ -249,12 +255,19 @@ async def upload(request: Request, store: StoreDep, settings: SettingsDep, _who:
             raise Refused(400, f"malformed multipart body: {e}") from None
         finally:
             sink.close()
+        if not sink.ended:  # python-multipart's finalize() does not check this
+            raise Refused(400, "the upload ends before the multipart closing boundary (the body was cut: "
+                               "connection lost or a client bug); nothing was stored; send it again")
         if not sink.files:
             raise Refused(422, "no 'files' field in the upload; send one or more CSV files as 'files'")
         args = _form_args(sink.fields)
         request.app.state.metrics.upload_bytes.inc(sink.file_bytes)
         try:
-            acc = await run_in_threadpool(accept_files, store, settings.data_dir, sink.files, **args)
+            acc = await run_in_threadpool(functools.partial(
+                accept_files, store, settings.data_dir, sink.files, limits=DataLimits.from_settings(settings),
+                **args))
+        except TooLarge as e:
+            raise Refused(413, str(e)) from None
         except UnusableData as e:
             raise Refused(422, str(e)) from None
     except Refused as r:

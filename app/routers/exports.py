@@ -22,7 +22,7 @@ from fastapi.responses import HTMLResponse, StreamingResponse
 from app import figures
 from app.auth import Reader
 from app.routers import API_PREFIX, ERRORS, FilesDep, StoreDep
-from app.routers.loops import Sort, downsample
+from app.routers.loops import Sort, read_downsampled
 from app.schemas import Problem, iso
 
 router = APIRouter(prefix=API_PREFIX, tags=["exports"], responses=ERRORS)
@@ -60,12 +60,9 @@ async def export_html(loop: str, store: StoreDep, files: FilesDep, _who: Reader)
         raise HTTPException(409, detail=f"loop {loop!r} has no analysis yet; export it when its job is done")
 
     def build() -> str:
-        s = files.read(rec)
-        n = int(s["pv"].shape[0])
+        n, td, cd = read_downsampled(files, rec, None, None, EXPORT_TREND_POINTS)
         series = None
         if n:
-            t = s["t0"] + rec.ts * np.arange(n)
-            td, cd = downsample(t, {c: s[c] for c in ("pv", "op", "sp", "mv")}, EXPORT_TREND_POINTS)
             series = {"t": [float(v) for v in td], **{c: _list(v) for c, v in cd.items()}}
         history = [{"analysed_at": iso(h["analysed_at"]), "S": h["S"], "verdict": h["verdict"]}
                    for h in store.history(loop)]

@@ -15,7 +15,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, Response
 
 from app.auth import Admin, Reader
-from app.jobs import UnusableData, append_samples
+from app.jobs import DataLimits, TooLarge, UnusableData, append_samples
 from app.routers import API_PREFIX, ERRORS, FilesDep, SettingsDep, StoreDep
 from app.routers.datasets import Refused, new_tmp_dir, stream_body_to
 from app.schemas import (
@@ -136,6 +136,45 @@ def downsample(t: np.ndarray, cols: dict[str, np.ndarray], max_points: int) -> t
 #: A series read longer than this many samples waits for a slot in _BIG_READS.
 BIG_READ_SAMPLES = 500_000
 _BIG_READS = threading.BoundedSemaphore(2)
+#: Samples read at a time for a long range: memory stays bounded whatever the loop's length.
+READ_WINDOW_SAMPLES = 500_000
+
+
+def read_downsampled(files: Any, rec: Any, start: float | None, end: float | None,
+                     max_points: int) -> tuple[int, np.ndarray, dict[str, np.ndarray]]:
+    """The loop's samples between ``start`` and ``end`` (s), downsampled to ``max_points``.
+
+    Returns ``(n, t, cols)``: how many samples the range holds, and the kept instants and
+    signals (pv, op, sp, mv). Only the range is read, and a long range window by window
+    (each whole min/max buckets of :func:`downsample`), so a 10 M-sample loop costs the
+    memory of ``READ_WINDOW_SAMPLES`` samples, not of the loop.
+    """
+    roles = ("pv", "op", "sp", "mv")
+    lo = rec.t0 if start is None else max(start, rec.t0)
+    hi = rec.t_end if end is None else min(end, rec.t_end)
+    n = int(np.floor((hi - lo) / rec.ts + 1e-9)) + 1 if hi >= lo else 0
+
+    def window(a: float | None, b: float | None, points: int) -> tuple[int, np.ndarray, dict]:
+        s = files.read(rec, start=a, end=b)
+        m = int(s["pv"].shape[0])
+        t = s["t0"] + rec.ts * np.arange(m)
+        td, cd = downsample(t, {c: s[c] for c in roles}, points)
+        return m, td, cd
+
+    if n <= READ_WINDOW_SAMPLES:
+        return window(start, end, max_points)
+    k = max(1, max_points // 2)
+    edges = np.linspace(0, n, k + 1).astype(np.int64)
+    per = max(1, READ_WINDOW_SAMPLES // max(1, n // k))  # whole buckets per window
+    total, ts_out, cols_out = 0, [], {c: [] for c in roles}
+    for i in range(0, k, per):
+        j = min(k, i + per)
+        m, td, cd = window(lo + edges[i] * rec.ts, lo + (edges[j] - 1) * rec.ts, 2 * (j - i))
+        total += m
+        ts_out.append(td)
+        for c in roles:
+            cols_out[c].append(cd[c])
+    return total, np.concatenate(ts_out), {c: np.concatenate(v) for c, v in cols_out.items()}
 
 
 def _list(x: np.ndarray | None) -> list[float | None] | None:
@@ -160,12 +199,8 @@ async def get_series(
                                           "msg": f"end ({end}) must not be before start ({start})"}])
 
     def load() -> Series:
-        s = files.read(rec, start=start, end=end)
-        n = int(s["pv"].shape[0])
-        t = s["t0"] + rec.ts * np.arange(n)
-        cols = {c: s[c] for c in ("pv", "op", "sp", "mv")}
-        has = {c: bool(np.isfinite(cols[c]).any()) for c in ("sp", "mv")}
-        td, cd = downsample(t, cols, max_points)
+        n, td, cd = read_downsampled(files, rec, start, end, max_points)
+        has = {c: bool(np.isfinite(cd[c]).any()) for c in ("sp", "mv")}
         return Series(loop=loop, ts=rec.ts, n=n, downsampled=td.shape[0] < n, t=[float(v) for v in td],
                       pv=_list(cd["pv"]), op=_list(cd["op"]), sp=_list(cd["sp"]) if has["sp"] else None,
                       mv=_list(cd["mv"]) if has["mv"] else None)
@@ -223,7 +258,10 @@ async def append(
         try:
             out = await run_in_threadpool(
                 append_samples, store, files, loop, path, content_type=ctype, mapping=maps, tag_roles=roles,
-                window_s=settings.rolling_window_s, debounce_s=settings.rolling_debounce_s)
+                window_s=settings.rolling_window_s, debounce_s=settings.rolling_debounce_s,
+                limits=DataLimits.from_settings(settings))
+        except TooLarge as e:
+            raise Refused(413, str(e)) from None
         except UnusableData as e:
             raise Refused(422, str(e)) from None
         except KeyError:

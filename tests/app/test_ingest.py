@@ -425,6 +425,24 @@ def test_read_pi_webapi():
         read_pi_webapi(body, {"NOPE": "pv"})
 
 
+def test_read_pi_webapi_duplicate_streams_merge_and_the_stream_cap():
+    """Issue 20.3: 300,000 duplicate streams took 10 minutes (a stamp parse per stream). Duplicate
+    streams of one role are merged (repeated stamps averaged); over the cap is a clear error."""
+    def stream(k: int) -> dict:  # stream k holds seconds k and k+1, value = stamp + k
+        return {"Name": "FIC1.PV", "Items": [{"Timestamp": f"2026-02-01T00:00:{s:02d}Z", "Value": float(s + k)}
+                                             for s in (k, k + 1)]}
+    body = {"Items": [stream(k % 10) for k in range(40)]}
+    batch = read_pi_webapi(json.dumps(body), {"FIC1.PV": "pv"}, max_streams=40)
+    t, v = batch.series["pv"]
+    np.testing.assert_array_equal(np.diff(t), np.ones(10))
+    # second s is held by streams k = s (value 2s) and k = s - 1 (value 2s - 1), four times each
+    expect = [0.0] + [2 * s - 0.5 for s in range(1, 10)] + [19.0]
+    np.testing.assert_allclose(v, expect)
+    assert any("duplicate time stamps" in n for n in batch.notes)
+    with pytest.raises(IngestError, match=r"41 streams, over the limit of 40 \(LOOPSCOPE_MAX_PI_STREAMS\)"):
+        read_pi_webapi({"Items": body["Items"] + [stream(0)]}, {"FIC1.PV": "pv"}, max_streams=40)
+
+
 # ---------------------------------------------------------------------------- properties and real data
 
 
