@@ -35,6 +35,7 @@ _LIMIT_ENV = {
     "max_append_samples": "LOOPSCOPE_MAX_APPEND_SAMPLES",
     "max_interp_gap_s": "LOOPSCOPE_MAX_INTERP_GAP_S",
     "max_pi_streams": "LOOPSCOPE_MAX_PI_STREAMS",
+    "max_pi_body_bytes": "LOOPSCOPE_MAX_PI_BODY_BYTES",
 }
 
 
@@ -141,6 +142,10 @@ class Settings:
         default CompMax); longer steps stay gaps (NaN).
     max_pi_streams : int
         Most streams in one PI Web API body (``LOOPSCOPE_MAX_PI_STREAMS``, default 1000).
+    max_pi_body_bytes : int
+        Largest PI Web API (JSON) append body (``LOOPSCOPE_MAX_PI_BODY_BYTES``, default 64 MB):
+        JSON is parsed whole, at about ten times its size in memory; CSV bodies are streamed
+        and have LOOPSCOPE_MAX_UPLOAD_BYTES.
     """
 
     db_url: str = "sqlite:///./var/loopscope.db"
@@ -170,6 +175,7 @@ class Settings:
     max_append_samples: int = 1_000_000
     max_interp_gap_s: float = DEFAULT_MAX_INTERP_GAP_S
     max_pi_streams: int = DEFAULT_MAX_PI_STREAMS
+    max_pi_body_bytes: int = 64 * 1024 * 1024
 
     @classmethod
     def from_env(cls, **overrides: object) -> Settings:

@@ -251,7 +251,10 @@ async def append(
     try:
         tmp = new_tmp_dir(settings.data_dir)
         path = tmp / ("body.json" if "json" in ctype else f"{loop[:60] or 'rows'}.csv".replace("/", "_"))
-        n = await stream_body_to(request, path, settings.max_upload_bytes)
+        # JSON is parsed whole (about ten times its size in memory): a smaller limit than CSV's.
+        limit = min(settings.max_upload_bytes, settings.max_pi_body_bytes) if "json" in ctype \
+            else settings.max_upload_bytes
+        n = await stream_body_to(request, path, limit)
         if n == 0:
             raise Refused(422, "empty body: send CSV rows with a header, or a PI Web API JSON response")
         request.app.state.metrics.upload_bytes.inc(n)
