@@ -92,6 +92,16 @@ def main() -> None:
                 q = "Bad"
             long.append(f"01-Mar-2026 {stamp}.000,{tag},{val},{q}")
     (HERE / "long_states.csv").write_text("\n".join(long) + "\n")
+    # Issue 20: a few rows that span 20 M s (over LOOPSCOPE_MAX_LOOP_SAMPLES at 1 s), and a
+    # long-format loop with a 9 h hole (over LOOPSCOPE_MAX_INTERP_GAP_S: it stays a gap).
+    sparse = body[:201] + [f"20000000,{sp[0]:.4f},{pv[0]:.4f},{op[0]:.4f}"]
+    (HERE / "sparse_span.csv").write_text("\n".join(sparse) + "\n")
+    hole = ["timestamp,tag,value"]
+    for i in [*range(300), *range(300 + 9 * 3600, 600 + 9 * 3600)]:
+        k = i % N
+        for tag, v in (("LH1.PV", pv[k]), ("LH1.OP", op[k])):
+            hole.append(f"{i},{tag},{v:.4f}")
+    (HERE / "long_hole.csv").write_text("\n".join(hole) + "\n")
 
 
 if __name__ == "__main__":
