@@ -9,6 +9,10 @@ Phases, each bounded in count and time and stopping by itself:
    one a 202 committed to disk and database before the reply; then the time until
    all their analyses are done.
 
+With ``--idle N`` both phases run while N stalled connections (half a request line
+each, from the loopback address 127.0.0.2, issue 20) sit open: the clients must see
+no error; how many of the stalled ones the server closed is printed.
+
 Reports p50/p99/max latency per phase, errors (any non-2xx, timeout or
 connection error; must be 0), requests/s, and the server's RSS before, after
 the API phase and after the uploads (psutil, else /proc/PID/status).
@@ -52,6 +56,43 @@ def loop_csv(seed: int, n: int) -> bytes:
     np.savetxt(buf, np.column_stack([t, np.full(n, 50.0), pv, op]), delimiter=",", header="t,sp,pv,op",
                comments="", fmt="%.5g")
     return buf.getvalue().encode()
+
+
+class IdleConnections:
+    """``n`` connections from ``source`` that send half a request line and then nothing
+    (a slowloris client); ``closed()`` counts those the server has dropped."""
+
+    def __init__(self, url: str, n: int, source: str = "127.0.0.2") -> None:
+        import socket
+        from urllib.parse import urlparse
+
+        port = urlparse(url).port or 80
+        self.socks: list[socket.socket] = []
+        for _ in range(n):
+            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            s.bind((source, 0))
+            s.connect(("127.0.0.1", port))
+            try:
+                s.sendall(b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Slow: ")
+            except OSError:
+                pass
+            s.setblocking(False)
+            self.socks.append(s)
+
+    def closed(self) -> int:
+        n = 0
+        for s in self.socks:
+            try:
+                n += s.recv(65536, 0x40) == b""  # MSG_DONTWAIT; b"" = closed by the server
+            except BlockingIOError:
+                pass
+            except OSError:
+                n += 1
+        return n
+
+    def close(self) -> None:
+        for s in self.socks:
+            s.close()
 
 
 def rss_mb(pid: int) -> float:
@@ -186,9 +227,22 @@ def seed(url: str, token: str, k: int, rows: int = 2000) -> list[str]:
 
 def measure(url: str, token: str, pid: int | None, *, clients: int = 200, per_client: int = 10,
             uploads: int = 50, rows: int = 2000, seed_loops: int = 5, timeout_s: float = 300.0,
-            loops: list[str] | None = None) -> dict:
-    """Run both phases against ``url``; returns all figures (see the module notes)."""
+            loops: list[str] | None = None, idle: int = 0) -> dict:
+    """Run both phases against ``url`` (with ``idle`` stalled connections open); returns all
+    figures (see the module notes)."""
     loops = list(loops or []) + (seed(url, token, seed_loops) if seed_loops else [])
+    stalled = IdleConnections(url, idle) if idle else None
+    try:
+        out = _phases(url, token, pid, loops, clients, per_client, uploads, rows, timeout_s)
+        out["idle"] = {"opened": idle, "closed_by_server": stalled.closed() if stalled else 0}
+    finally:
+        if stalled is not None:
+            stalled.close()
+    return out
+
+
+def _phases(url: str, token: str, pid: int | None, loops: list[str], clients: int, per_client: int,
+            uploads: int, rows: int, timeout_s: float) -> dict:
     out: dict = {"rss_mb_before": rss_mb(pid) if pid else float("nan")}
     api = asyncio.run(api_phase(url, token, loops, clients, per_client, timeout_s))
     out["api"] = api.figures()
@@ -212,6 +266,9 @@ def report(fig: dict) -> str:
     lines.append(f"analyses of the uploads finished {fig['analysis_s']:.1f} s after the last 202: {fig['job_states']}")
     lines.append(f"server RSS: {fig['rss_mb_before']:.0f} MB before, {fig['rss_mb_after_api']:.0f} MB after the "
                  f"API phase, {fig['rss_mb_after_uploads']:.0f} MB after the uploads")
+    if fig.get("idle", {}).get("opened"):
+        lines.append(f"stalled connections open during both phases: {fig['idle']['opened']} from 127.0.0.2, "
+                     f"{fig['idle']['closed_by_server']} of them closed by the server")
     if fig["errors"]:
         lines.append("first errors: " + " | ".join(fig["errors"]))
     la = os.getloadavg()
@@ -231,6 +288,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rows", type=int, default=2000, help="rows per uploaded CSV")
     ap.add_argument("--timeout", type=float, default=300.0, help="bound of each phase, s")
     ap.add_argument("--rounds", type=int, default=1, help="repeat both phases (RSS must plateau)")
+    ap.add_argument("--idle", type=int, default=0, help="stalled connections open meanwhile (slowloris)")
     args = ap.parse_args(argv)
     server = None
     if args.url:
@@ -251,7 +309,7 @@ def main(argv: list[str] | None = None) -> int:
         for k in range(args.rounds):
             fig = measure(url, token, pid, clients=args.clients, per_client=args.requests, uploads=args.uploads,
                           rows=args.rows, timeout_s=args.timeout, seed_loops=5 if k == 0 else 0,
-                          loops=loops)
+                          loops=loops, idle=args.idle)
             loops = fig["loops"]
             if args.rounds > 1:
                 print(f"-- round {k + 1} of {args.rounds}")

@@ -60,3 +60,25 @@ def test_concurrent_clients_and_uploads_without_errors(server_factory, tmp_path:
     assert rss1 - rss0 < 400, (rss0, rss1)
     with srv.client() as c:
         assert c.get("/api/v1/loops", params={"limit": 100}).json()["total"] == 13
+
+
+def test_clients_are_served_while_1010_stalled_connections_sit_open(server_factory) -> None:  # noqa: ANN001
+    """Issue 20.1 under load: 50 API clients and 5 uploads while 1010 connections from another
+    address hold half a request line each (the header timeout is long, so only the per-address
+    cap protects the others)."""
+    bench = _bench()
+    srv = server_factory(env={"LOOPSCOPE_HEADER_TIMEOUT_S": "300"}).start()
+    loops = bench.seed(srv.url, ADMIN, 2, rows=1500)
+    stalled = bench.IdleConnections(srv.url, 1010)
+    try:
+        api = _run_async(bench.api_phase(srv.url, ADMIN, loops, clients=50, per_client=4, timeout_s=120))
+        up, jobs = _run_async(bench.upload_phase(srv.url, ADMIN, uploads=5, rows=1000, timeout_s=120))
+        closed = stalled.closed()
+    finally:
+        stalled.close()
+    fa, fu = api.figures(), up.figures()
+    print(f"with 1010 stalled connections ({closed} closed by the server): api {fa}, uploads {fu}")
+    assert fa["requests"] == 200 and fa["errors"] == 0, api.errors[:5]
+    assert fu["requests"] == 5 and fu["errors"] == 0, up.errors[:5]
+    assert closed >= 1010 - 256, closed
+    assert bench.wait_jobs(srv.url, ADMIN, jobs, 180)[1] == {"done": 5}
