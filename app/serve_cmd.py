@@ -63,7 +63,8 @@ def guarded_protocol(header_timeout_s: float, body_timeout_s: float, per_client:
     counts every open connection against ``limit_concurrency``: a client that opens ~1000
     connections and sends half a request line makes every request answer 503 (slowloris).
     This class drops (1) a connection whose request head is not complete ``header_timeout_s``
-    after it began (a 408 is written first), (2) a connection whose request body stalls for
+    after it began (a 408 is written first; a connection that sent nothing at all is closed
+    silently, as uvicorn closes idle keep-alive ones, since browsers open spare connections), (2) a connection whose request body stalls for
     ``body_timeout_s`` between two reads (not while the server itself paused reading), and
     (3) at once, any connection beyond ``per_client`` open ones from the same address, so one
     client can never hold the server's connection slots.
@@ -83,6 +84,7 @@ def guarded_protocol(header_timeout_s: float, body_timeout_s: float, per_client:
             n = open_per_client.get(self._addr, 0) + 1
             open_per_client[self._addr] = n
             self._head_deadline: float | None = time.monotonic() + header_timeout_s
+            self._head_bytes = False  # some bytes of the pending request head have arrived
             self._body_deadline: float | None = None
             self._watch: asyncio.TimerHandle | None = None
             if n > per_client:
@@ -107,12 +109,14 @@ def guarded_protocol(header_timeout_s: float, body_timeout_s: float, per_client:
             now = time.monotonic()
             before = self.cycle
             idle = before is None or before.response_complete
-            if idle and self._head_deadline is None:  # the first bytes of the next request
-                self._head_deadline = now + header_timeout_s
+            if idle:
+                if self._head_deadline is None:  # the first bytes of the next request
+                    self._head_deadline = now + header_timeout_s
+                self._head_bytes = True
             super().data_received(data)
             cycle = self.cycle
             if cycle is not None and cycle is not before:  # a request head was read
-                self._head_deadline = None
+                self._head_deadline, self._head_bytes = None, False
             if cycle is not None and not cycle.response_complete and cycle.more_body:
                 self._body_deadline = now + body_timeout_s
             else:
@@ -132,8 +136,9 @@ def guarded_protocol(header_timeout_s: float, body_timeout_s: float, per_client:
             cycle = self.cycle
             if self._head_deadline is not None and now > self._head_deadline and (
                     cycle is None or cycle.response_complete):
-                self.transport.write(b"HTTP/1.1 408 Request Timeout\r\ncontent-length: 0\r\n"
-                                     b"connection: close\r\n\r\n")
+                if self._head_bytes:
+                    self.transport.write(b"HTTP/1.1 408 Request Timeout\r\ncontent-length: 0\r\n"
+                                         b"connection: close\r\n\r\n")
                 self.transport.close()
                 return
             if (self._body_deadline is not None and now > self._body_deadline and cycle is not None
