@@ -32,7 +32,13 @@ from typing import Any
 
 import numpy as np
 
-from app.settings import DEFAULT_MAX_INTERP_GAP_S, DEFAULT_MAX_LOOP_SAMPLES, DEFAULT_MAX_PI_STREAMS
+from app.settings import (
+    DEFAULT_MAX_APPEND_SAMPLES,
+    DEFAULT_MAX_INTERP_GAP_S,
+    DEFAULT_MAX_LOOP_SAMPLES,
+    DEFAULT_MAX_PI_STREAMS,
+    DEFAULT_MAX_UPLOAD_SAMPLES,
+)
 from app.store import LoopFiles, Store, _clean, loop_key, new_id
 
 __all__ = [
@@ -70,8 +76,8 @@ class DataLimits:
     """How much data one upload or append may create (the settings of the same names)."""
 
     max_loop_samples: int = DEFAULT_MAX_LOOP_SAMPLES
-    max_upload_samples: int = 20_000_000
-    max_append_samples: int = 1_000_000
+    max_upload_samples: int = DEFAULT_MAX_UPLOAD_SAMPLES
+    max_append_samples: int = DEFAULT_MAX_APPEND_SAMPLES
     max_interp_gap_s: float = DEFAULT_MAX_INTERP_GAP_S
     max_pi_streams: int = DEFAULT_MAX_PI_STREAMS
 

@@ -22,6 +22,8 @@ DEFAULT_MAX_UPLOAD_BYTES = 200 * 1024 * 1024
 DEFAULT_MAX_LOOP_SAMPLES = 10_000_000
 DEFAULT_MAX_INTERP_GAP_S = 8 * 3600.0
 DEFAULT_MAX_PI_STREAMS = 1000
+DEFAULT_MAX_UPLOAD_SAMPLES = 20_000_000
+DEFAULT_MAX_APPEND_SAMPLES = 1_000_000
 
 
 #: The resource limits (README "Limits"): setting -> environment variable.
@@ -171,8 +173,8 @@ class Settings:
     max_connections: int = 1000
     max_connections_per_client: int = 256
     max_loop_samples: int = DEFAULT_MAX_LOOP_SAMPLES
-    max_upload_samples: int = 20_000_000
-    max_append_samples: int = 1_000_000
+    max_upload_samples: int = DEFAULT_MAX_UPLOAD_SAMPLES
+    max_append_samples: int = DEFAULT_MAX_APPEND_SAMPLES
     max_interp_gap_s: float = DEFAULT_MAX_INTERP_GAP_S
     max_pi_streams: int = DEFAULT_MAX_PI_STREAMS
     max_pi_body_bytes: int = 64 * 1024 * 1024
