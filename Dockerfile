@@ -1,7 +1,18 @@
 # LoopScope service image: the web app, and (same image) the Dask scheduler and workers.
 #   docker build -t loopscope .
 #   docker run -p 8000:8000 -v loopscope-data:/data -e LOOPSCOPE_ADMIN_TOKEN=... loopscope
-FROM python:3.11-slim
+# Any Debian-like image with Python 3.11 and pip will do as the base: CI, which
+# reaches no image registry, passes one built from Debian's packages
+# (docker/base-image.sh; README "Deployment").
+ARG BASE_IMAGE=python:3.11-slim
+FROM ${BASE_IMAGE}
+
+# How pip reaches its index where the builder's network needs it (.ci/run passes the
+# machine's own pip settings); unset, pip uses PyPI as usual.
+ARG PIP_INDEX_URL
+ARG PIP_EXTRA_INDEX_URL
+ARG PIP_TRUSTED_HOST
+ARG PIP_DEFAULT_TIMEOUT
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
@@ -14,13 +25,14 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
 WORKDIR /opt/loopscope
 
 # Dependencies first: this layer is rebuilt only when pyproject.toml changes.
-COPY pyproject.toml README.md ./
+COPY pyproject.toml ./
 RUN python -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']))" \
         > /tmp/requirements.txt \
     && pip install -r /tmp/requirements.txt \
     && rm /tmp/requirements.txt
 
 # Then the source (engine, service, dashboard) and the package itself, without deps.
+COPY README.md ./
 COPY engine ./engine
 COPY app ./app
 COPY static ./static

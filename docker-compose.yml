@@ -3,23 +3,28 @@
 #
 #   export LOOPSCOPE_ADMIN_TOKEN=$(python3 -c "import secrets; print(secrets.token_urlsafe(32))")
 #   export POSTGRES_PASSWORD=$(python3 -c "import secrets; print(secrets.token_urlsafe(24))")
-#   docker compose up -d --build
+#   docker compose -p loopscope up -d --build     (or docker-compose, Debian's 1.29)
 #   open http://<host>:8000/?token=$LOOPSCOPE_ADMIN_TOKEN
 #
 # The workers run the same image, so engine and Dask versions always match the app.
 # Loop data reach the workers with each task; only the app needs the /data volume.
-name: loopscope
+#
+# Where no image registry is reachable (CI here) the images come from Debian's
+# packages instead: docker/build-images.sh, then
+#   LOOPSCOPE_IMAGE=loopscope:ci LOOPSCOPE_DB_IMAGE=loopscope-postgres:ci docker-compose up -d --no-build
+# No top-level `name:`: Debian's docker-compose 1.29 refuses it; `-p loopscope` (or
+# COMPOSE_PROJECT_NAME=loopscope) keeps the volumes' names stable.
 
 x-image: &image
   build: .
-  image: loopscope:latest
+  image: ${LOOPSCOPE_IMAGE:-loopscope:latest}
   restart: unless-stopped
 
 services:
   app:
     <<: *image
     ports:
-      - "8000:8000"
+      - "${LOOPSCOPE_HTTP_PORT:-8000}:8000"
     environment:
       LOOPSCOPE_DB: postgresql+psycopg://loopscope:${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD}@db:5432/loopscope
       LOOPSCOPE_SCHEDULER: tcp://scheduler:8786
@@ -35,7 +40,7 @@ services:
         condition: service_started
 
   db:
-    image: postgres:16-alpine
+    image: ${LOOPSCOPE_DB_IMAGE:-postgres:16-alpine}  # or docker/postgres (Debian's PostgreSQL)
     restart: unless-stopped
     environment:
       POSTGRES_USER: loopscope
