@@ -59,7 +59,7 @@ def test_the_catalogue_is_lazy_and_complete():
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("errors",),                       # the exceptions
     ("types",),                        # Loop
-    ("series", "archive"),             # primitives on one series / on the archive's sampling
+    ("series", "archive", "split"),    # primitives on one series / on the archive's sampling / the split
     ("_jit",),                         # the numba cache helper
     ("valves", "compensators"),        # compiled valve and compensator kernels and their models
     ("simulate",),                     # the closed loop inlining both
