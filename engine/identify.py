@@ -60,6 +60,7 @@ from engine.linear_fit import (
 )
 from engine.series import dominant_period, fill_gaps
 from engine.simulate import DiscreteProcess
+from engine.split import Split
 from engine.valves import KERNEL_CHOUDHURY
 
 __all__ = ["HammersteinFit", "IdentifyConfig", "identify_hammerstein"]
@@ -276,7 +277,8 @@ class HammersteinFit:
     bias : float
         PV offset of the simulation (PV = process(valve(OP)) + bias).
     nrmse : float
-        RMS(pv - pv_sim) / std(pv) over the record (in-sample).
+        RMS(pv - pv_sim) / std(pv) over the record (in-sample), or on the
+        test part where a split was given.
     decimation : int
         Samples merged for the search (1: none).
     S_grid, J_grid : ndarray
@@ -318,7 +320,8 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
                          *, n_S: int = 11, n_J: int = 9, J_max_ratio: float = 1.5,
                          max_samples: int = 4000, search_samples: int = 2000,
                          min_period_samples: float = 24.0, max_delay: int | None = None,
-                         refine: bool = True, config: IdentifyConfig | None = None) -> HammersteinFit:
+                         refine: bool = True, config: IdentifyConfig | None = None,
+                         split: Split | None = None) -> HammersteinFit:
     """Identify the Choudhury valve (S, J) and a FOPDT / ARX process from OP and PV.
 
     Parameters
@@ -347,6 +350,13 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
         time, the linear part refitted) after the global grid.
     config : IdentifyConfig, optional
         Grid settings (defaults documented there).
+    split : Split, optional
+        The loop's split (``engine.split``, over ``op.size`` samples). Given,
+        everything is estimated on its fit part only (OP's span mapping, the
+        period and decimation, the (S, J) search and every linear fit, the
+        bias), the numerator order is chosen on the validation part, and
+        ``nrmse`` is the test part's; the test part is read for nothing else.
+        Without it the whole record is the fit part (and the order is BIC's on it).
 
     Returns
     -------
@@ -397,17 +407,24 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
             f"identification needs >= {MIN_IDENT_SAMPLES} samples with finite op and pv, got {int(ok.sum())}")
     if S0 is not None and not (np.isfinite(S0) and S0 >= 0):
         raise InputError(f"S0 must be a finite band >= 0 in OP units, got {S0!r}")
-    # the valve must be driven every sample
-    op_f, _, g = op_to_span(fill_gaps(op))
+    if split is not None and split.n != op.size:
+        raise InputError(f"the split is over {split.n} samples, op and pv have {op.size}")
+    # the valve must be driven every sample; with a split every estimate
+    # below reads the fit part only (the first n_est samples)
+    n_est = split.fit_stop if split is not None else op.size
+    op_filled = fill_gaps(op)
+    _, c_op, g = op_to_span(op_filled[:n_est])
+    op_all = op_filled if (c_op, g) == (50.0, 1.0) else (op_filled - c_op) * g + 50.0
+    op_f = op_all[:n_est]
     if S0 is not None:
         S0 = S0 * g
-    pv_m = np.where(np.isfinite(pv), pv, np.nan)
+    pv_m = np.where(np.isfinite(pv), pv, np.nan)[:n_est]
     op_range = float(np.percentile(op_f, 99) - np.percentile(op_f, 1))
     if op_range <= 0:
         raise InputError("op is constant: a stuck or manual loop carries no information on the valve")
 
     period = dominant_period(pv_m)
-    q = decimation_factor(op.size, period, max_samples=max_samples,
+    q = decimation_factor(n_est, period, max_samples=max_samples,
                           min_period_samples=min_period_samples)
     # where the period forbids more decimation, the search uses the last
     # max_samples (decimated) samples: hundreds of cycles, which identify the
@@ -546,29 +563,52 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
     v_b = _valve_paths(opq, np.array([S_b]), np.array([J_b]), np.zeros(1), float(n))
     lin = fit_linear(v_b, pvq, 0, n, delays=np.array([d_b]), poles=poles)
 
-    # 5. small ARX order: a second numerator tap where BIC says so
+    # 5. small ARX order: a second numerator tap where BIC says so (on the
+    #    validation part where a split is given, else on the fit itself)
     lin2 = fit_linear(v_b, pvq, 0, n, delays=np.array([lin.d]), poles=poles, nb=2,
                       opp=OPPOSITE_TAP_GAIN)
-    m = max(lin.n_used, 1)
-    if m * np.log(max(lin2.rss, 1e-300) / max(lin.rss, 1e-300)) + np.log(m) < 0:
+    # the valve path of the whole record (the sample-0 start, as the search
+    # had it; the valve at sample t depends on OP up to t only)
+    v_full = _valve_paths(op_all, np.array([S_b]), np.array([J_b]), np.zeros(1), float(n_est))
+    if split is None:
+        m = max(lin.n_used, 1)
+        rss1, rss2 = lin.rss, lin2.rss
+    else:
+        r1, r2 = (_sim_residual(x, q, ts, v_full[0], pv, n_est)[0] for x in (lin, lin2))
+        val = split.validation
+        ok = np.isfinite(r1[val]) & np.isfinite(r2[val])
+        m = max(int(ok.sum()), 1)
+        rss1, rss2 = float(np.sum(r1[val][ok] ** 2)), float(np.sum(r2[val][ok] ** 2))
+    if m * np.log(max(rss2, 1e-300) / max(rss1, 1e-300)) + np.log(m) < 0:
         lin = lin2
 
-    v_full = _valve_paths(op_f, np.array([S_b]), np.array([J_b]), np.zeros(1), float(op_f.size))
     proc = fit_process(lin, q, ts)
     K, tau_s, theta, num, den, delay = proc.K, proc.tau, proc.theta, proc.num, proc.den, proc.delay
-    # the full-rate simulation from the ts-sample process
-    pv_sim = simulate_process(DiscreteProcess(*proc.process), v_full[0]) + float(lin.coef[-1])
-    # the bias refers to the unit-gain filter's steady state, which equals the valve offset
-    resid = pv - pv_sim
-    good = np.isfinite(resid)
-    bias_corr = float(np.mean(resid[good]))
-    pv_sim = pv_sim + bias_corr
-    nrmse = float(np.sqrt(np.mean((resid[good] - bias_corr) ** 2)) / max(np.nanstd(pv), 1e-300))
+    resid, pv_sim, bias_corr = _sim_residual(lin, q, ts, v_full[0], pv, n_est)
+    scored = split.test if split is not None else slice(None)
+    r_s = resid[scored]
+    good = np.isfinite(r_s)
+    nrmse = float(np.sqrt(np.mean(r_s[good] ** 2)) / max(np.nanstd(pv[scored]), 1e-300))
     return HammersteinFit(
         S=S_b / g, J=J_b / g, K=K * g, tau=tau_s, theta=theta, num=tuple(x * g for x in num), den=den, delay=delay, ts=float(ts),
         bias=float(lin.coef[-1]) + bias_corr, nrmse=nrmse, decimation=q, S_grid=S_grid / g,
         J_grid=J_grid / g, cost=cost, pv_sim=pv_sim,
     )
+
+
+def _sim_residual(lin, q: int, ts: float, v: np.ndarray, pv: np.ndarray,
+                  n_est: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """Residual ``pv - pv_sim`` of a linear part on the whole record, the
+    simulation, and the bias correction (the residual's mean over the first
+    ``n_est`` samples: the bias refers to the unit-gain filter's steady
+    state, which equals the valve offset)."""
+    proc = fit_process(lin, q, ts)
+    # the full-rate simulation from the ts-sample process
+    pv_sim = simulate_process(DiscreteProcess(*proc.process), v) + float(lin.coef[-1])
+    resid = pv - pv_sim
+    head = resid[:n_est]
+    bias_corr = float(np.mean(head[np.isfinite(head)]))
+    return resid - bias_corr, pv_sim + bias_corr, bias_corr
 
 
 def valve_burn_in(op: np.ndarray, S: float, J: float, dS: float = 0.0,
