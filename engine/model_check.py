@@ -3,9 +3,14 @@
 CONTRACT section 4. The **baseline** is the two-parameter Choudhury stiction
 model (thesis 3.4.2, engine.valves' kernel) with S from quantification and
 J = 0, driven by the measured OP, followed by a first-order-plus-dead-time
-process fitted by least squares on the first 70 % of the record (two
-numerator taps of one sign: a fractional dead time, never a differentiator). It is scored on the last 30 %:
-``nrmse = RMS(pv - pv_sim) / std(pv)`` there. Where the simulation disagrees
+process fitted by least squares (two numerator taps of one sign: a
+fractional dead time, never a differentiator). The record is split once
+(:func:`engine.split.make_split`, made by ``engine.diagnose``): every
+parameter (S, J, the process, the lattice, the archive kind, the period, a
+load's frequency) is estimated on the fit part, every choice (which cause,
+the ``min_gain`` gate, BIC) is made on the validation part, and the test part
+(the last 30 %) gives the reported ``nrmse = RMS(pv - pv_sim) / std(pv)`` and
+gain, and nothing else. Where the simulation disagrees
 with the data, seven causes are tried as model extensions, each with the
 evidence that points to it and its own refit:
 
@@ -24,10 +29,11 @@ stiction_drift           S moving linearly with time
 =======================  ==============================================================
 
 Each extension's gain ``1 - nrmse_after / nrmse_before`` is measured on the
-held-out part; it is kept only where it is at least ``min_gain`` and lowers BIC
+validation part; it is kept only where it is at least ``min_gain`` and lowers BIC
 computed with the residual's effective sample size (the residuals of a
 simulation are strongly autocorrelated; counting every sample as independent
 would reward any extra parameter). The search repeats on the extended model.
+The findings report the gain on the test part.
 
 Public
 ------
@@ -69,6 +75,7 @@ from engine.linear_fit import (
     tau_grid,
 )
 from engine.series import dominant_period, fill_gaps, peak_frequency
+from engine.split import Split, make_split
 from engine.types import Loop
 
 __all__ = ["CAUSES", "Finding", "ModelCheck", "ModelCheckConfig", "ModelStep", "check_model"]
@@ -103,10 +110,11 @@ class ModelCheckConfig:
     Attributes
     ----------
     fit_fraction : float
-        Share of the record the models are fitted on (0.7: CONTRACT section 4);
-        the rest is held out and scores them.
+        Share of the record that is not held out (0.7: CONTRACT section 4),
+        where :func:`check_model` is given no split: ``make_split(n,
+        train_fraction=fit_fraction)``.
     min_gain : float
-        Smallest held-out gain for which an extension is kept (0.10): a gain below
+        Smallest validation gain for which an extension is kept (0.10): a gain below
         that on a loop with nothing hidden is within what refitting noise gives.
     max_steps : int
         Most extensions stacked on the baseline (3).
@@ -178,19 +186,27 @@ class ModelStep:
     model : str
         What the model is, in words and numbers.
     nrmse : float
-        Held-out RMS(pv - pv_sim) / std(pv).
+        RMS(pv - pv_sim) / std(pv) on the test part (reported only).
     pv_sim : ndarray
         Simulated PV over the analysed grid.
+    nrmse_validation : float
+        The same on the validation part (what the search chose by).
     """
 
     model: str
     nrmse: float
     pv_sim: np.ndarray
+    nrmse_validation: float = float("nan")
 
 
 @dataclass(frozen=True)
 class Finding:
-    """One cause the model check names (CONTRACT section 3 ``model_check.findings[]``)."""
+    """One cause the model check names (CONTRACT section 3 ``model_check.findings[]``).
+
+    ``nrmse_before``, ``nrmse_after`` and ``gain`` are on the test part (the
+    reported figures); ``gain_validation`` is the gain the cause was kept by,
+    and what any later choice (a vote, the top cause) must read.
+    """
 
     cause: str
     evidence: str
@@ -198,6 +214,7 @@ class Finding:
     nrmse_before: float
     nrmse_after: float
     gain: float
+    gain_validation: float
 
 
 @dataclass(frozen=True)
@@ -215,7 +232,7 @@ class ModelCheck:
     t : ndarray
         Time of the analysed samples, seconds (decimated when ``decimation`` > 1).
     t_split : float
-        Time where the held-out part starts.
+        Time where the held-out (test) part starts.
     pv, op : ndarray
         Measured PV and OP on the analysed grid.
     baseline_sim, final_sim : ndarray
@@ -242,6 +259,8 @@ class ModelCheck:
     process : tuple
         ``(num, den, delay, ts)`` of the final model's linear part at the
         loop's sampling time, for ``engine.simulate.DiscreteProcess``.
+    t_validation : float
+        Time where the validation part starts (the fit part ends).
     """
 
     baseline: ModelStep
@@ -267,6 +286,7 @@ class ModelCheck:
     tau: float
     theta: float
     process: tuple
+    t_validation: float = float("nan")
 
 
 # --------------------------------------------------------------------------- output maps
@@ -329,23 +349,25 @@ class _Fitted:
     sim: np.ndarray
     rss_fit: float
     nrmse: float
+    nrmse_val: float
 
 
 class _Data:
-    """The analysed record, split into fit and held-out parts."""
+    """The analysed record, split into fit, validation and test parts."""
 
-    def __init__(self, op: np.ndarray, pv: np.ndarray, ts: float, n_fit: int,
+    def __init__(self, op: np.ndarray, pv: np.ndarray, ts: float, split: Split,
                  delays: np.ndarray, poles: np.ndarray, max_rows: int = 3000) -> None:
         self.op = op
         self.pv = pv
         self.ts = ts
         self.n = op.size
-        self.n_fit = n_fit
+        self.split = split
+        self.n_fit = split.fit_stop
+        n_fit = self.n_fit
         self.delays = delays
         self.poles = poles
-        held = pv[n_fit:]
-        self.std_held = float(np.nanstd(held)) or 1.0
-        self.m_held = int(np.isfinite(held).sum())
+        self.std_val = float(np.nanstd(split.validation_of(pv))) or 1.0
+        self.std_test = float(np.nanstd(split.test_of(pv))) or 1.0
         self.k = np.arange(self.n, dtype=float)
         # normal equations from every stride-th row where the period forbids
         # decimating further: the simulation still runs at every sample
@@ -364,11 +386,15 @@ class _Data:
         tolerances :func:`engine.archive.detect_archive` decided the kind with.
         """
         x = self.pv
-        scale = float(np.nanmax(x) - np.nanmin(x)) or 1.0
+        x_fit = self.split.fit_of(x)
+        scale = float(np.nanmax(x_fit) - np.nanmin(x_fit)) or 1.0
         if kind == "deadband":
             pts = np.r_[True, np.abs(np.diff(x)) > cfg.hold_tol * scale]
         else:
             pts = np.r_[True, np.abs(np.diff(x, 2)) > cfg.line_tol * scale, True]
+        # each part ends on a stored point, as a record does: the read-back of
+        # one part never interpolates towards a point of the next
+        pts[[self.split.fit_stop - 1, self.split.validation_stop - 1]] = True
         self.pv_archived = np.where(pts, x, np.nan)
         self.archived_pts = pts
 
@@ -402,10 +428,10 @@ def _output_map(spec: _Spec, x: np.ndarray, pts: np.ndarray | None) -> np.ndarra
     return x
 
 
-def _nrmse_held(sim: np.ndarray, data: _Data) -> float:
-    r = (data.pv - sim)[data.n_fit:]
+def _nrmse_on(sim: np.ndarray, data: _Data, part: slice, std: float) -> float:
+    r = (data.pv - sim)[part]
     r = r[np.isfinite(r)]
-    return float(np.sqrt(np.mean(r * r)) / data.std_held) if r.size else float("nan")
+    return float(np.sqrt(np.mean(r * r)) / std) if r.size else float("nan")
 
 
 def _valve_and_burn_in(spec: _Spec, data: _Data) -> tuple[np.ndarray, int]:
@@ -425,7 +451,7 @@ def _fit(spec: _Spec, data: _Data, *, search: str = "local", held: bool = True) 
     """Fit the linear coefficients of ``spec`` on the fit part and simulate.
 
     ``held=False`` simulates the fit part only (a parameter search compares
-    fit-part errors; its candidates are never scored on the held-out part).
+    fit-part errors; its candidates are never scored on the other parts).
 
     search: "fixed" keeps (a, d), "local" tries neighbouring poles and delays,
     "wide" a broader neighbourhood (each extension's final refit: the
@@ -467,8 +493,10 @@ def _fit(spec: _Spec, data: _Data, *, search: str = "local", held: bool = True) 
     r = (data.pv[: data.n_fit] - sim[: data.n_fit])[lo:]
     rss_fit = float(np.nansum(r * r)) * data.n_fit / max(data.n_fit - lo, 1)
     spec = replace(spec, a=lin.a, d=lin.d)
-    nrmse = _nrmse_held(sim, data) if held else float("nan")
-    return _Fitted(spec, lin, v, sim, rss_fit, nrmse)
+    nan = float("nan")
+    nrmse = _nrmse_on(sim, data, data.split.test, data.std_test) if held else nan
+    nrmse_val = _nrmse_on(sim, data, data.split.validation, data.std_val) if held else nan
+    return _Fitted(spec, lin, v, sim, rss_fit, nrmse, nrmse_val)
 
 
 # --------------------------------------------------------------------------- evidence
@@ -589,7 +617,7 @@ def _ext_slip_jump(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitt
     if st.size >= 3:
         K = float(cur.lin.coef[0])
         w = np.arange(cur.spec.d, cur.spec.d + max(3, int(ctx.per / 8) if np.isfinite(ctx.per) else 3))
-        idx = np.clip(st[:, None] + w[None, :], 0, data.n - 1)
+        idx = np.clip(st[:, None] + w[None, :], 0, data.n_fit - 1)
         lead = np.nanmean(r[idx] * (sg * np.sign(K or 1.0))[:, None])
         ev = (f"after the {st.size} valve slips of the J=0 simulation the measured PV runs "
               f"{'ahead of' if lead > 0 else 'behind'} it by {_fmt(abs(lead) / (np.nanstd(r) or 1))} "
@@ -629,11 +657,11 @@ def _ext_slip_jump(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitt
 def _ext_drift(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] | None:
     if cur.spec.dS != 0 or cur.spec.S <= 0:
         return None
-    op = data.op
-    th = data.n // 3
+    op = data.op[: data.n_fit]
+    th = op.size // 3
     a1 = float(np.nanstd(signal.detrend(op[:th])))
     a3 = float(np.nanstd(signal.detrend(op[-th:])))
-    ev = (f"the OP oscillation changes over the record: std {_fmt(a1 / ctx.g)} in the first third, "
+    ev = (f"the OP oscillation changes over the fit part: std {_fmt(a1 / ctx.g)} in its first third, "
           f"{_fmt(a3 / ctx.g)} in the last")
     S = cur.spec.S
     grid = S * np.linspace(-1.2, 1.2, 9)
@@ -654,14 +682,14 @@ def _ext_disturbance(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fi
         return None
     # the limit cycle is the simulation's own oscillation (the measured PV may
     # be dominated by the very load being looked for)
-    p_lc = dominant_period(cur.sim)
+    p_lc = dominant_period(cur.sim[: data.n_fit])
     tol = ctx.cfg.harmonic_tol
     cand = [pk for pk in peaks[:3] if 4.0 < pk < data.n_fit / 3]
     if not cand:
         return None
     # peaks unrelated to the simulated oscillation first; a harmonic one is
     # still tried (a load can drive the loop at its own period), and the
-    # held-out gain decides
+    # validation gain decides
     cand.sort(key=lambda pk: _harmonic_of(pk, p_lc, tol))
     ts = data.ts
     best = None
@@ -736,7 +764,7 @@ def _ext_quantization(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _F
         return None
     q, off, levels = arc.step, arc.offset, arc.levels
     ev = (f"PV takes only {levels} levels spaced {_fmt(q)} "
-          f"({_fmt(q / (np.nanstd(data.pv) or 1))} of its std)")
+          f"({_fmt(q / (np.nanstd(data.pv[: data.n_fit]) or 1))} of its std)")
     return ev, _fit(replace(cur.spec, quant=(q, off)), data, search="fixed")
 
 
@@ -786,7 +814,7 @@ def _extension_sentence(cause: str, spec: _Spec, before: float, after: float, ts
         "stiction_drift": lambda: (f"let S drift linearly from {_fmt((spec.S - spec.dS / 2) / g)} "
                                    f"to {_fmt((spec.S + spec.dS / 2) / g)}"),
     }[cause]()
-    return f"{what}, held-out NRMSE {before:.2f} -> {after:.2f}"
+    return f"{what}, test NRMSE {before:.2f} -> {after:.2f}"
 
 
 def _n_eff(r: np.ndarray) -> float:
@@ -813,20 +841,23 @@ def _n_eff(r: np.ndarray) -> float:
 
 
 def _keep(before: _Fitted, after: _Fitted, cause: str, data: _Data, min_gain: float) -> bool:
-    if not (np.isfinite(after.nrmse) and np.isfinite(before.nrmse)) or before.nrmse <= 0:
+    """The gate and the information criterion, on the validation part only."""
+    b, a = before.nrmse_val, after.nrmse_val
+    if not (np.isfinite(a) and np.isfinite(b)) or b <= 0:
         return False
-    gain = 1 - after.nrmse / before.nrmse
+    gain = 1 - a / b
     if gain < min_gain:
         return False
-    n_eff = _n_eff((data.pv - before.sim)[data.n_fit:])
-    dbic = n_eff * 2 * np.log(after.nrmse / before.nrmse) + _EXTRA_PARAMS[cause] * np.log(n_eff)
+    n_eff = _n_eff(data.split.validation_of(data.pv - before.sim))
+    dbic = n_eff * 2 * np.log(a / b) + _EXTRA_PARAMS[cause] * np.log(n_eff)
     return bool(dbic < 0)
 
 
 # --------------------------------------------------------------------------- public
 
 
-def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None) -> ModelCheck:
+def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None,
+                split: Split | None = None) -> ModelCheck:
     """Fit the contract's baseline, find where it disagrees with the data, and why.
 
     Parameters
@@ -838,6 +869,10 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None)
         Stiction band from quantification, OP units (% of span). 0 means no
         stiction (a linear valve).
     config : ModelCheckConfig, optional
+    split : Split, optional
+        The loop's fit / validation / test split over its ``loop.n`` samples
+        (``engine.diagnose`` makes it once per loop); default
+        ``make_split(loop.n, train_fraction=config.fit_fraction)``.
 
     Returns
     -------
@@ -853,7 +888,10 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None)
     part; the pole and dead time are searched (grid, then Brent). The bias
     absorbs the unknown operating point of PV (it is fitted on the fit part
     only, so an offset that drifts into the held-out part counts against the
-    model, as it should).
+    model, as it should). The period (and with it the decimation and the
+    delay grid), OP's span mapping and the archive's lattice and kind are read
+    from the fit part too: replacing the test part changes the reported
+    NRMSE and gains and nothing else.
 
     Examples
     --------
@@ -878,16 +916,22 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None)
     if not np.isfinite(loop.op).any() or np.nanstd(loop.op) == 0:
         raise InputError(f"loop {loop.name!r}: op is constant; a manual or stuck loop has no model to check")
 
-    op_full, _, g = op_to_span(fill_gaps(loop.op))
+    split = split if split is not None else make_split(loop.n, train_fraction=cfg.fit_fraction)
+    if split.n != loop.n:
+        raise InputError(f"loop {loop.name!r}: the split is over {split.n} samples, the loop has {loop.n}")
+    op_filled = fill_gaps(loop.op)
+    _, c_op, g = op_to_span(split.fit_of(op_filled))
+    op_full = op_filled if (c_op, g) == (50.0, 1.0) else (op_filled - c_op) * g + 50.0
     pv_full = np.asarray(loop.pv, float)
-    per_full = dominant_period(pv_full)
+    per_full = dominant_period(split.fit_of(pv_full))
     q = decimation_factor(loop.n, per_full, max_samples=cfg.max_samples,
                           min_period_samples=cfg.min_period_samples)
     op = np.ascontiguousarray(op_full[::q])
     pv = np.ascontiguousarray(pv_full[::q])
     ts = loop.ts * q
     n = op.size
-    n_fit = int(round(cfg.fit_fraction * n))
+    sq = split.decimated(q)
+    n_fit = sq.fit_stop
     per = per_full / q if np.isfinite(per_full) else float("nan")
     max_delay = cfg.max_delay
     if max_delay is None:
@@ -896,13 +940,13 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None)
     delays = np.arange(1, max_delay + 1)
     tau_max = min(n_fit / 5.0, 5 * per if np.isfinite(per) else n_fit / 5.0)
     poles = tau_grid(tau_max, 10)
-    data = _Data(op, pv, ts, n_fit, delays, poles)
-    ctx = _Context(per=per, cfg=cfg, g=g, archive=detect_archive(pv_full))
+    data = _Data(op, pv, ts, sq, delays, poles)
+    ctx = _Context(per=per, cfg=cfg, g=g, archive=detect_archive(split.fit_of(pv_full)))
     if ctx.archive.compressed:
         data.set_archive(ctx.archive.kind, ArchiveConfig())
 
     base = _fit(_Spec(S=float(S) * g), data, search="full")
-    base_step = ModelStep(_describe(base.spec, base.lin, ts, g), base.nrmse, base.sim)
+    base_step = ModelStep(_describe(base.spec, base.lin, ts, g), base.nrmse, base.sim, base.nrmse_val)
     cur = base
     steps = [base_step]
     findings: list[Finding] = []
@@ -918,16 +962,16 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None)
             if out is None:
                 continue
             ev, fitted = out
-            if fitted.nrmse < cur.nrmse:
+            if fitted.nrmse_val < cur.nrmse_val:
                 gained.add(cause)
             if not _keep(cur, fitted, cause, data, cfg.min_gain):
                 continue
-            if best is None or fitted.nrmse < best[2].nrmse:
+            if best is None or fitted.nrmse_val < best[2].nrmse_val:
                 best = (cause, ev, fitted)
         if best is None:
             break
         # the next round retries only the extensions that improved on this
-        # model at all: one that made the held-out fit worse here will not
+        # model at all: one that made the validation fit worse here will not
         # pay for its parameter on top of a better model
         live = gained
         cause, ev, fitted = best
@@ -936,9 +980,10 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None)
         findings.append(Finding(
             cause=cause, evidence=ev,
             extension=_extension_sentence(cause, fitted.spec, cur.nrmse, fitted.nrmse, ts, g),
-            nrmse_before=float(cur.nrmse), nrmse_after=float(fitted.nrmse), gain=float(gain)))
+            nrmse_before=float(cur.nrmse), nrmse_after=float(fitted.nrmse), gain=float(gain),
+            gain_validation=float(1 - fitted.nrmse_val / cur.nrmse_val)))
         cur = fitted
-        steps.append(ModelStep(_describe(cur.spec, cur.lin, ts, g), cur.nrmse, cur.sim))
+        steps.append(ModelStep(_describe(cur.spec, cur.lin, ts, g), cur.nrmse, cur.sim, cur.nrmse_val))
 
     findings.sort(key=lambda f: -f.gain)
     residual = pv - base.sim
@@ -948,20 +993,12 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None)
     proc = fit_process(cur.lin, q, loop.ts)
     return ModelCheck(
         baseline=base_step, findings=tuple(findings), final=steps[-1], steps=tuple(steps),
-        t=t, t_split=float(t[n_fit]) if n_fit < n else float(t[-1]), pv=pv, op=np.asarray(loop.op, float)[::q],
+        t=t, t_split=float(t[sq.validation_stop]), t_validation=float(t[n_fit]), pv=pv,
+        op=np.asarray(loop.op, float)[::q],
         baseline_sim=base.sim, final_sim=cur.sim, residual=residual,
-        valve=(base.v - 50.0) / g + _op_centre(loop.op, g), period_s=period_s, power=power,
+        valve=(base.v - 50.0) / g + c_op, period_s=period_s, power=power,
         peaks_s=peaks, limit_cycle_s=float(per * ts) if np.isfinite(per) else float("nan"),
         decimation=q, S=float(cur.spec.S / g), J=float(cur.spec.J / g),
         K=proc.K * g, tau=proc.tau, theta=proc.theta,
         process=(tuple(x * g for x in proc.num), proc.den, proc.delay, proc.ts),
     )
-
-
-def _op_centre(op: np.ndarray, g: float) -> float:
-    """Inverse of the OP centring of :func:`engine.identify.op_to_span` (its c)."""
-    x = np.asarray(op, float)
-    lo, hi = float(np.nanmin(x)), float(np.nanmax(x))
-    if lo >= 0.0 and hi <= 100.0:
-        return 50.0
-    return 0.5 * (lo + hi)

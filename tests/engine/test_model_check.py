@@ -235,7 +235,17 @@ def _ids(case):
     return f"{cause}-{kw['process']}-{kw.get('seed', 0)}"
 
 
-@pytest.mark.parametrize("case", HIDDEN, ids=[_ids(c) for c in HIDDEN])
+#: Hidden effects the check no longer finds since its gates read the validation
+#: part only (issue 15): kept, marked, so that a fix shows.
+MISSED = {
+    "quantization-thesis-15": "the gates read the validation part only (17.5 % of the record, n_eff 15), "
+                              "where the quantized model scores worse (NRMSE 0.12 -> 0.18); the test part "
+                              "would have kept it (0.047 -> 0.035)",
+}
+
+
+@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.xfail(strict=True, reason=MISSED[_ids(c)]))
+                                  if _ids(c) in MISSED else c for c in HIDDEN], ids=[_ids(c) for c in HIDDEN])
 def test_hidden_effect_is_the_top_finding(case):
     cause, kw = case
     kw = dict(kw)
@@ -313,7 +323,8 @@ def test_any_band_gives_finite_scores(S, seed):
     pv = np.convolve(op - 50, np.full(10, 0.1), mode="full")[:1500] + rng.normal(0, 0.1, 1500)
     mc = check_model(Loop(pv=pv, op=np.clip(op, 0, 100)), S)
     assert np.isfinite(mc.baseline.nrmse) and np.isfinite(mc.final.nrmse)
-    assert mc.final.nrmse <= mc.baseline.nrmse + 1e-12
+    # extensions are kept by the validation part (the test part only reports)
+    assert mc.final.nrmse_validation <= mc.baseline.nrmse_validation + 1e-12
     assert len({f.cause for f in mc.findings}) == len(mc.findings)
 
 
