@@ -33,6 +33,7 @@ from engine.oscillation import OscillationResult, detect_oscillation
 from engine.quality import QualityReport, assess_quality
 from engine.quantify import QuantResult, quantify
 from engine.series import fill_gaps
+from engine.split import Split, make_split
 from engine.stickslip import StickSlipConfig, StickSlipResult, find_stickslip
 from engine.types import Loop
 from engine.yamashita import YamashitaResult, yamashita
@@ -341,7 +342,9 @@ def _cause(verdict: str, oscillating: bool, mc: ModelCheck | None, ctrl_phase: f
         return "stiction"
     if not oscillating:
         return "none" if verdict == "no_stiction" else "unknown"
-    if mc is not None and mc.findings and mc.findings[0].cause == "external_disturbance":
+    # the top cause by the gain it was chosen by (the validation part's)
+    if mc is not None and mc.findings and max(mc.findings, key=lambda f: f.gain_validation).cause \
+            == "external_disturbance":
         return "external_disturbance"
     if verdict == "inconclusive":
         return "unknown"
@@ -489,10 +492,11 @@ def _evidence(t: _Tests, n: int, integrating: bool, quality: QualityReport | Non
     return evi.silence_saturated([r for r in rows if r is not None], sat, cfg)
 
 
-def _initial_size(t: _Tests, ev: list[Evidence]) -> tuple[float, str]:
-    """S from the ellipse/cluster (thesis 4.5), else the valve position's or
-    PV's episodes (those judged chance holds measure no stick band)."""
-    S = float(t.quant.S) if t.quant is not None else float("nan")
+def _initial_size(t: _Tests, ev: list[Evidence], quant_fit: QuantResult | None) -> tuple[float, str]:
+    """S from the ellipse/cluster (thesis 4.5) of the split's fit part, else
+    the valve position's or PV's episodes (those judged chance holds measure
+    no stick band)."""
+    S = float(quant_fit.S) if quant_fit is not None else float("nan")
     source = "ellipse_cluster" if np.isfinite(S) else ""
     if not np.isfinite(S) and t.ss_mv is not None and t.ss_mv.count:
         S, source = t.ss_mv.S, "stickslip_mv"
@@ -503,10 +507,11 @@ def _initial_size(t: _Tests, ev: list[Evidence]) -> tuple[float, str]:
 
 
 def _refine_size(loop: Loop, op: np.ndarray, pv: np.ndarray, S: float, S_source: str, cfg: DiagnoseConfig,
-                 failures: dict[str, str]) -> tuple[float, str, HammersteinFit | None]:
+                 split: Split, failures: dict[str, str]) -> tuple[float, str, HammersteinFit | None]:
     """The Hammerstein identification (Jelali 2008: S and J jointly; thesis
-    4.5.2), S refined where it finds the slip (``refine_min_j_ratio``)."""
-    hf = _run(failures, "identification", identify_hammerstein, op, pv, loop.ts, S0=S)
+    4.5.2) on the split's fit part, S refined where it finds the slip
+    (``refine_min_j_ratio``)."""
+    hf = _run(failures, "identification", identify_hammerstein, op, pv, loop.ts, S0=S, split=split)
     if hf is None:
         return S, S_source, None
     # The fit replays OP through the valve sample by sample: a gap (filled by
@@ -524,17 +529,32 @@ def _refine_size(loop: Loop, op: np.ndarray, pv: np.ndarray, S: float, S_source:
 
 
 def _size(loop: Loop, op: np.ndarray, pv: np.ndarray, t: _Tests, ev: list[Evidence], cfg: DiagnoseConfig,
-          failures: dict[str, str]) -> tuple[float, str, HammersteinFit | None]:
+          split: Split, failures: dict[str, str]) -> tuple[float, str, HammersteinFit | None]:
     """S, where it comes from, and the identification that refined it (run
-    before the model check, whose baseline starts from the band it measured)."""
-    S, S_source = _initial_size(t, ev)
+    before the model check, whose baseline starts from the band it measured).
+
+    The band that seeds the identification and the model check's baseline
+    is quantified again on the split's fit part (the whole-record ellipse
+    stays the report's quantification): nothing those fits use may read the
+    test part. The filter band and period are the detection's.
+    """
+    quant_fit = None
+    if t.quant is not None:
+        band = t.bic.band if t.bic is not None else None
+        period = t.period if np.isfinite(t.period) and t.period <= split.fit_stop / 2 else None
+        if band is None and period is None:
+            quant_fit = None
+        else:
+            quant_fit = _run(failures, "quantification_fit", quantify, split.fit_of(op), split.fit_of(pv),
+                             loop.ts, period, band)
+    S, S_source = _initial_size(t, ev, quant_fit)
     if t.maybe_sticky and np.isfinite(S) and S > 0 and not t.pv_frozen:
-        return _refine_size(loop, op, pv, S, S_source, cfg, failures)
+        return _refine_size(loop, op, pv, S, S_source, cfg, split, failures)
     return S, S_source, None
 
 
 def _advice(loop: Loop, op: np.ndarray, pv: np.ndarray, sticky: bool, S: float, hf: HammersteinFit | None,
-            mc: ModelCheck | None, pv_frozen: bool, cfg: DiagnoseConfig,
+            mc: ModelCheck | None, pv_frozen: bool, cfg: DiagnoseConfig, split: Split,
             failures: dict[str, str]) -> tuple[float, CompensationAdvice | None]:
     """J and, for a sticky valve, the compensation advice. A sticky valve's
     slip jump J comes from the identification; its process model is also the
@@ -544,7 +564,7 @@ def _advice(loop: Loop, op: np.ndarray, pv: np.ndarray, sticky: bool, S: float, 
         return J, None
     if hf is None and np.isfinite(S) and S > 0 and not pv_frozen:
         # S came from the model check alone: identify around it now
-        hf = _run(failures, "identification", identify_hammerstein, op, pv, loop.ts, S0=S)
+        hf = _run(failures, "identification", identify_hammerstein, op, pv, loop.ts, S0=S, split=split)
     fit: ModelCheck | HammersteinFit | None = mc
     if hf is not None and np.isfinite(hf.J):
         J, fit = float(hf.J), hf
@@ -664,8 +684,11 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None) -> LoopDiagnosis:
     if t.ss is not None and t.pv_frozen:
         warnings.append(t.ss.reason)
 
-    S, S_source, hf = _size(loop, op, pv, t, ev, cfg, failures)
-    mc = (_run(failures, "model_check", check_model, loop, S if np.isfinite(S) else 0.0)
+    # the one split of the record (CONTRACT section 4): everything below that
+    # fits or chooses a model gets it
+    split = make_split(loop.n)
+    S, S_source, hf = _size(loop, op, pv, t, ev, cfg, split, failures)
+    mc = (_run(failures, "model_check", check_model, loop, S if np.isfinite(S) else 0.0, split=split)
           if cfg.model_check and t.maybe_sticky and not t.pv_frozen else None)
     if mc is not None and not np.isfinite(S) and np.isfinite(mc.S):
         S, S_source = float(mc.S), "model_check"
@@ -673,7 +696,7 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None) -> LoopDiagnosis:
     ev += [x for x in (slip, _valve_stuck(t, op, pv, cfg, warnings)) if x is not None]
 
     dec = decide(tuple(ev), cfg, LoopState(t.oscillating, t.pv_frozen, t.swing, failures.get("oscillation", "")))
-    J, comp = _advice(loop, op, pv, dec.verdict == "stiction", S, hf, mc, t.pv_frozen, cfg, failures)
+    J, comp = _advice(loop, op, pv, dec.verdict == "stiction", S, hf, mc, t.pv_frozen, cfg, split, failures)
     return LoopDiagnosis(loop=loop, verdict=dec.verdict, cause=_cause(dec.verdict, t.oscillating, mc,
                                                                        t.ctrl_phase, cfg),
                          reason=_with_failures(dec.reason, dec.verdict, failures), score=dec.score,

@@ -451,13 +451,15 @@ def model_slip_evidence(mc: ModelCheck, *, ctrl_phase: float, cfg: DiagnoseConfi
     (Jelali 2008 style Hammerstein check). One-sided: a load that also improves
     the fit does not clear the valve (both can coexist). None where it does not vote.
     """
-    slip = [f for f in mc.findings if f.cause == "slip_jump" and f.gain >= cfg.model_slip_min_gain]
+    # the vote reads the validation gain (the test part's gain is reported only)
+    slip = [f for f in mc.findings if f.cause == "slip_jump" and f.gain_validation >= cfg.model_slip_min_gain]
     fast_cycle = bool(np.isfinite(ctrl_phase) and abs(ctrl_phase) < cfg.proportional_phase)
     if not slip or cfg.model_slip_vote == "off" or (cfg.model_slip_vote == "gated" and fast_cycle):
         return None
     f = slip[0]
-    return _vote("model_slip_jump", "stiction", f.gain, 0.0, cfg.model_slip_weight,
-                 f"model check: {f.evidence} (held-out gain {f.gain:.2f})".strip())
+    return _vote("model_slip_jump", "stiction", f.gain_validation, 0.0, cfg.model_slip_weight,
+                 f"model check: {f.evidence} (validation gain {f.gain_validation:.2f}, "
+                 f"test gain {f.gain:.2f})".strip())
 
 
 def valve_stuck_evidence(ss_mv: StickSlipResult, cfg: DiagnoseConfig) -> Evidence:

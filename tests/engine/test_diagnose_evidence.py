@@ -165,14 +165,14 @@ def model_check(*findings: Finding) -> ModelCheck:
 
 
 def slip(gain: float) -> Finding:
-    return Finding("slip_jump", "a slip jump J = 2", "slip_jump", 0.5, 0.5 * (1 - gain), gain)
+    return Finding("slip_jump", "a slip jump J = 2", "slip_jump", 0.5, 0.5 * (1 - gain), gain, gain)
 
 
 def test_slip_jump_finding_votes_where_it_gains_enough():
     r = model_slip_evidence(model_check(slip(0.3)), ctrl_phase=-70.0, cfg=CFG)
     assert r is not None and r.says == "stiction" and r.value == pytest.approx(0.3)
     assert model_slip_evidence(model_check(slip(0.1)), ctrl_phase=-70.0, cfg=CFG) is None
-    other = Finding("external_disturbance", "a load", "disturbance", 0.5, 0.2, 0.6)
+    other = Finding("external_disturbance", "a load", "disturbance", 0.5, 0.2, 0.6, 0.6)
     assert model_slip_evidence(model_check(other), ctrl_phase=-70.0, cfg=CFG) is None
 
 
