@@ -32,6 +32,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 from engine.identify import identify_hammerstein  # noqa: E402
 from engine.model_check import check_model  # noqa: E402
+from engine.split import make_split  # noqa: E402
 from engine.types import Loop  # noqa: E402
 
 
@@ -73,13 +74,13 @@ def speed(n: int = 20000, repeats: int = 5) -> None:
                             sp=1.0, noise_var=1e-4, rng=1)
         loop = sim.to_loop(name="sim", with_mv=False)
         check_model(loop, S)  # compile / warm caches
-        identify_hammerstein(loop.op, loop.pv, loop.ts, S0=S)
+        identify_hammerstein(loop.op, loop.pv, loop.ts, S0=S, split=make_split(loop.n))
         t_mc, t_id, c_mc, c_id = [], [], [], []
         for _ in range(repeats):
             mc, w, c = _timed(check_model, loop, S)
             t_mc.append(w)
             c_mc.append(c)
-            fit, w, c = _timed(identify_hammerstein, loop.op, loop.pv, loop.ts, S0=S)
+            fit, w, c = _timed(identify_hammerstein, loop.op, loop.pv, loop.ts, S0=S, split=make_split(loop.n))
             t_id.append(w)
             c_id.append(c)
         tot = [a + b for a, b in zip(c_mc, c_id, strict=True)]
@@ -116,7 +117,7 @@ def j_accuracy(n: int = 4000) -> None:
             row = []
             for key, sp in (("steps", steps), ("const", 1.0)):
                 sim = simulate_loop(proc, pi, Choudhury(S, J), n, sp=sp, noise_var=1e-3, rng=1)
-                fit = identify_hammerstein(sim.op, sim.pv, 1.0, S0=1.05 * S)
+                fit = identify_hammerstein(sim.op, sim.pv, 1.0, S0=1.05 * S, split=make_split(sim.op.size))
                 e = (fit.J - J) / J
                 errs[key].append(abs(e))
                 row.append(f"{fit.J:12.2f} {100 * e:+5.0f}%")
@@ -167,7 +168,8 @@ def j_sweep(n: int = 5000, with_check: bool = True, skip: int = 0) -> None:
                         if skip:
                             sim = dataclasses.replace(sim, **{k: getattr(sim, k)[skip:] for k in
                                                               ("t", "sp", "pv", "op", "mv")})
-                        fit, _, c = _timed(identify_hammerstein, sim.op, sim.pv, 1.0, S0=f0 * S)
+                        fit, _, c = _timed(identify_hammerstein, sim.op, sim.pv, 1.0, S0=f0 * S,
+                                           split=make_split(sim.op.size))
                         t_id.append(c)
                         e = (fit.J - J) / J
                         e_id.append(abs(e))

@@ -534,19 +534,21 @@ def _size(loop: Loop, op: np.ndarray, pv: np.ndarray, t: _Tests, ev: list[Eviden
     before the model check, whose baseline starts from the band it measured).
 
     The band that seeds the identification and the model check's baseline
-    is quantified again on the split's fit part (the whole-record ellipse
-    stays the report's quantification): nothing those fits use may read the
-    test part. The filter band and period are the detection's.
+    is quantified again without the test part (the whole-record ellipse
+    stays the report's quantification): on the split's fit part, or, where
+    that holds too few cycles for the ellipse (a slow loop's half record),
+    on fit + validation (the first 70 %). The filter band and period are the
+    detection's.
     """
     quant_fit = None
-    if t.quant is not None:
-        band = t.bic.band if t.bic is not None else None
-        period = t.period if np.isfinite(t.period) and t.period <= split.fit_stop / 2 else None
+    band = t.bic.band if t.bic is not None else None
+    for part in (split.fit, split.train):
+        if t.quant is None or quant_fit is not None:
+            break
+        period = t.period if np.isfinite(t.period) and t.period <= part.stop / 2 else None
         if band is None and period is None:
-            quant_fit = None
-        else:
-            quant_fit = _run(failures, "quantification_fit", quantify, split.fit_of(op), split.fit_of(pv),
-                             loop.ts, period, band)
+            continue
+        quant_fit = _run({}, "quantification_fit", quantify, op[part], pv[part], loop.ts, period, band)
     S, S_source = _initial_size(t, ev, quant_fit)
     if t.maybe_sticky and np.isfinite(S) and S > 0 and not t.pv_frozen:
         return _refine_size(loop, op, pv, S, S_source, cfg, split, failures)
