@@ -409,6 +409,10 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
         raise InputError(f"S0 must be a finite band >= 0 in OP units, got {S0!r}")
     if split is not None and split.n != op.size:
         raise InputError(f"the split is over {split.n} samples, op and pv have {op.size}")
+    if split is not None and split.fit_of(ok).sum() < MIN_IDENT_SAMPLES:
+        raise InsufficientData(
+            f"identification fits on the first {split.fit_stop} samples, which hold {int(split.fit_of(ok).sum())} "
+            f"with finite op and pv (>= {MIN_IDENT_SAMPLES} needed)")
     # the valve must be driven every sample; with a split every estimate
     # below reads the fit part only (the first n_est samples)
     n_est = split.fit_stop if split is not None else op.size

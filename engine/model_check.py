@@ -919,6 +919,11 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None,
     split = split if split is not None else make_split(loop.n, train_fraction=cfg.fit_fraction)
     if split.n != loop.n:
         raise InputError(f"loop {loop.name!r}: the split is over {split.n} samples, the loop has {loop.n}")
+    n_ok_fit = int(split.fit_of(ok).sum())
+    if n_ok_fit < 100:
+        raise InsufficientData(
+            f"loop {loop.name!r}: the model check fits on the first {split.fit_stop} samples, which hold "
+            f"{n_ok_fit} with finite op and pv (>= 100 needed); supply a record with fewer gaps at its start")
     op_filled = fill_gaps(loop.op)
     _, c_op, g = op_to_span(split.fit_of(op_filled))
     op_full = op_filled if (c_op, g) == (50.0, 1.0) else (op_filled - c_op) * g + 50.0

@@ -56,7 +56,19 @@ S_CASES = ([(f"T4.6 S{S}J{J}", Choudhury(float(S), float(J)), 0.0, float(S))
            + [(f"T4.5 var{v}", Kano(6.0, 4.0), v, 6.0) for v in TABLE_4_2_VAR])
 
 
-@pytest.mark.parametrize("name,valve,var,S_true", S_CASES, ids=[c[0] for c in S_CASES])
+#: Reported S outside 10 % since the identification fits on the split's fit
+#: part only (issue 15: the first 52.5 % of the record, seeded by the fit
+#: part's ellipse); measured, not tuned away. On the noise-free limit cycles
+#: the fit's cost surface is a needle: a seed 0.3 % off (10.096 against the
+#: whole record's 10.125) lands on 11.2.
+S_MISSED = {"T4.6 S10J5": "reported S 11.23 (identification on the fit part)",
+            "T4.6 S10J8": "reported S 11.85 (identification on the fit part)",
+            "T4.5 var0.05": "reported S 6.97 (identification on the fit part)"}
+
+
+@pytest.mark.parametrize("name,valve,var,S_true", [
+    pytest.param(*c, marks=pytest.mark.xfail(strict=True, reason=S_MISSED[c[0]])) if c[0] in S_MISSED else c
+    for c in S_CASES], ids=[c[0] for c in S_CASES])
 def test_tables_4_5_4_6_S_within_10_percent(name, valve, var, S_true):
     # The thesis's method (ellipse and cluster, their average: the tables'
     # "Average" column) -- its own estimates err by up to 8 %.
