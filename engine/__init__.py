@@ -48,6 +48,7 @@ Model check and identification
 ------------------------------
 identify_hammerstein -- Choudhury valve + FOPDT/ARX by separable least squares (Jelali 2008)
 check_model          -- baseline, the seven causes as extensions, held-out gain (CONTRACT 4)
+make_split, Split    -- the one fit / validation / test split of a record (CONTRACT 4)
 
 Compensation (thesis chapter 5)
 -------------------------------
@@ -79,6 +80,7 @@ _WHERE = {
     "EngineError": "errors", "InputError": "errors", "InsufficientData": "errors",
     "identify_hammerstein": "identify",
     "check_model": "model_check",
+    "Split": "split", "make_split": "split",
     "detect_oscillation": "oscillation",
     "assess_quality": "quality",
     "fit_ellipse": "quantify", "quantify": "quantify",
@@ -136,7 +138,7 @@ __all__ = [
     "detect_oscillation", "bicoherence_test", "yamashita", "quantify", "fit_ellipse",
     "horch_xcorr", "area_ratio", "curve_fit_index", "find_stickslip", "diagnose",
     # model check
-    "identify_hammerstein", "check_model",
+    "identify_hammerstein", "check_model", "Split", "make_split",
     # compensation
     "BacklashInverse", "Knocker", "AdaptiveInverse", "identify_controller", "stability_check",
     "advise", "LoopModel", "whatif",
