@@ -49,7 +49,7 @@ def isdb() -> None:
     from engine.diagnose import diagnose
 
     print(f"{'loop':8s} {'label':14s} {'n':>6s} {'S':>7s} {'from':16s} {'base':>6s} {'final':>6s} {'J':>6s} "
-          f"{'ms':>6s}  findings (cause gain)")
+          f"{'ms':>6s}  findings (cause validation gain / test gain)")
     for name, loop, label in isdb_loops():
         diagnose(loop)  # warm-up: the first call of a kernel variant compiles or loads it
         d, wall, _ = _timed(diagnose, loop)
@@ -57,7 +57,7 @@ def isdb() -> None:
         if mc is None:
             print(f"{name:8s} {label[:14]:14s} {loop.n:6d} no model check ({d.reason})")
             continue
-        finds = ", ".join(f"{f.cause} {f.gain:.2f}" for f in mc.findings) or "-"
+        finds = ", ".join(f"{f.cause} {f.gain_validation:.2f} / {f.gain:.2f}" for f in mc.findings) or "-"
         print(f"{name:8s} {label[:14]:14s} {loop.n:6d} {d.S:7.3g} {d.S_source:16s} {mc.baseline.nrmse:6.2f} "
               f"{mc.final.nrmse:6.2f} {d.J:6.3g} {1000 * wall:6.0f}  {finds}")
         for f in mc.findings:
