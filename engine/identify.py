@@ -95,6 +95,11 @@ class IdentifyConfig:
         log-spaced ((0.02, 0.5): from a band at the resolution of a valve
         positioner to one half of the travel, the largest a loop still cycles
         through).
+    swing_share : float
+        With a prior, the S grid reaches up to this share of OP's swing
+        (2nd to 98th percentile) where that exceeds ``prior_band[1] * S0``
+        (1.0: a limit cycle's OP travels at least the band between
+        reversals; log-spaced, ``n_S + 4`` points).
     zoom_pole_power : float
         The zoom stages try the poles ``a``, ``a**p`` and ``a**(1/p)`` around
         the best linear part (0.85: a time constant 15 % either side, the
@@ -105,6 +110,7 @@ class IdentifyConfig:
     prior_band: tuple[float, float] = (0.7, 1.4)
     blind_band: tuple[float, float] = (0.02, 0.5)
     zoom_pole_power: float = 0.85
+    swing_share: float = 1.0
 
     def __post_init__(self) -> None:
         for name, (lo, hi) in (("prior_band", self.prior_band), ("blind_band", self.blind_band)):
@@ -118,7 +124,23 @@ class IdentifyConfig:
 
 
 @numba.njit(cache=True)
-def _valve_paths(op, S, J, dS, n_ref, init=0):
+def _set_band(kid, p, S, J):
+    """Parameter row of valve kernel ``kid`` for band S and slip jump J.
+
+    Choudhury and Kano take (S, J); the He et al. (2007) static/dynamic
+    friction model (engine.valves' two-layer binary tree) takes
+    fs = (S + J) / 2 and fd = (S - J) / 2 (thesis 3.4.4).
+    """
+    if kid == _valves.KERNEL_TLBT:
+        p[0] = 0.5 * (S + J)
+        p[1] = 0.5 * (S - J)
+    else:
+        p[0] = S
+        p[1] = J
+
+
+@numba.njit(cache=True)
+def _valve_paths(op, S, J, dS, n_ref, init=0, kid=KERNEL_CHOUDHURY):
     """Choudhury valve position for k candidates driven by one OP record (% of span).
 
     Candidate i has band ``S[i] + dS[i] * (t / n_ref - 0.5)`` at sample t
@@ -154,31 +176,31 @@ def _valve_paths(op, S, J, dS, n_ref, init=0):
     state = np.zeros(8)
     for i in range(k):
         s0 = S[i] - 0.5 * dS[i]
-        p[0] = s0 if s0 > 0.0 else 0.0
-        p[1] = J[i]
+        s0 = s0 if s0 > 0.0 else 0.0
+        _set_band(kid, p, s0, J[i])
         state[:] = 0.0
         if init == 0:
-            y = _valves.valve_init(KERNEL_CHOUDHURY, p, state, op[0])
+            y = _valves.valve_init(kid, p, state, op[0])
         else:
             # ramp towards op[0] in 4 steps, each larger than the slip jump
             # and together larger than the band: the valve slips and moves
-            L = 2.0 * (p[0] + J[i]) + 1.0
+            L = 2.0 * (s0 + J[i]) + 1.0
             x0 = op[0] - init * L
-            _valves.valve_init(KERNEL_CHOUDHURY, p, state, x0)
+            _valves.valve_init(kid, p, state, x0)
             for r in range(1, 4):
-                _valves.valve_step(KERNEL_CHOUDHURY, p, state, x0 + init * L * r / 4.0)
-            y = _valves.valve_step(KERNEL_CHOUDHURY, p, state, op[0])
+                _valves.valve_step(kid, p, state, x0 + init * L * r / 4.0)
+            y = _valves.valve_step(kid, p, state, op[0])
         out[i, 0] = y
         for t in range(1, n):
             if dS[i] != 0.0:
                 s = S[i] + dS[i] * (t / n_ref - 0.5)
-                p[0] = s if s > 0.0 else 0.0
-            out[i, t] = _valves.valve_step(KERNEL_CHOUDHURY, p, state, op[t])
+                _set_band(kid, p, s if s > 0.0 else 0.0, J[i])
+            out[i, t] = _valves.valve_step(kid, p, state, op[t])
     return out
 
 
 @numba.njit(cache=True)
-def _merge_sample(op, S, J, dS, n_ref, starts, lengths, lim):
+def _merge_sample(op, S, J, dS, n_ref, starts, lengths, lim, kid=KERNEL_CHOUDHURY):
     """First sample from which valves started in other states run as the reference.
 
     The reference valve starts at rest where OP is (``engine.valves``); valve
@@ -190,28 +212,27 @@ def _merge_sample(op, S, J, dS, n_ref, starts, lengths, lim):
     a = starts.shape[0]
     p = np.empty(2)
     s0 = S - 0.5 * dS
-    p[0] = s0 if s0 > 0.0 else 0.0
-    p[1] = J
+    _set_band(kid, p, s0 if s0 > 0.0 else 0.0, J)
     ref = np.zeros(8)
-    _valves.valve_init(KERNEL_CHOUDHURY, p, ref, op[0])
+    _valves.valve_init(kid, p, ref, op[0])
     st = np.zeros((a, 8))
     live = np.ones(a, dtype=np.bool_)
     for j in range(a):
-        _valves.valve_init(KERNEL_CHOUDHURY, p, st[j], starts[j, 0])
+        _valves.valve_init(kid, p, st[j], starts[j, 0])
         for r in range(1, lengths[j]):
-            _valves.valve_step(KERNEL_CHOUDHURY, p, st[j], starts[j, r])
+            _valves.valve_step(kid, p, st[j], starts[j, r])
     n_live = a
     for t in range(lim):
         if t > 0:
             if dS != 0.0:
                 s = S + dS * (t / n_ref - 0.5)
-                p[0] = s if s > 0.0 else 0.0
-            _valves.valve_step(KERNEL_CHOUDHURY, p, ref, op[t])
+                _set_band(kid, p, s if s > 0.0 else 0.0, J)
+            _valves.valve_step(kid, p, ref, op[t])
         for j in range(a):
             if not live[j]:
                 continue
             if t > 0:
-                _valves.valve_step(KERNEL_CHOUDHURY, p, st[j], op[t])
+                _valves.valve_step(kid, p, st[j], op[t])
             same = True
             for u in range(8):
                 if st[j, u] != ref[u]:
@@ -230,6 +251,7 @@ def _merge_sample(op, S, J, dS, n_ref, starts, lengths, lim):
 # does for its closed loop)
 _cache_depends_on(_valve_paths, _valves)
 _cache_depends_on(_merge_sample, _valves)
+_cache_depends_on(_set_band, _valves)
 
 
 def op_to_span(op: np.ndarray) -> tuple[np.ndarray, float, float]:
@@ -318,7 +340,8 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
                          *, n_S: int = 11, n_J: int = 9, J_max_ratio: float = 1.5,
                          max_samples: int = 4000, search_samples: int = 2000,
                          min_period_samples: float = 24.0, max_delay: int | None = None,
-                         refine: bool = True, config: IdentifyConfig | None = None) -> HammersteinFit:
+                         refine: bool = True, config: IdentifyConfig | None = None,
+                         kid: int = KERNEL_CHOUDHURY) -> HammersteinFit:
     """Identify the Choudhury valve (S, J) and a FOPDT / ARX process from OP and PV.
 
     Parameters
@@ -429,6 +452,14 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
     else:
         S_grid = S0 * np.linspace(*cfg.prior_band, n_S)
         S_ref = float(S0)
+        # The prior reads short where PV lags the valve: on lag-dominant and
+        # integrating loops PV keeps moving while the valve sticks, which
+        # narrows the PV-OP ellipse to a third of the band (measured on
+        # bench/dev_friction.py). A limit cycle's OP travels at least the band
+        # between reversals, so the grid reaches up to OP's swing.
+        op_swing = cfg.swing_share * float(np.percentile(op_f, 98) - np.percentile(op_f, 2))
+        if op_swing > cfg.prior_band[1] * S0:
+            S_grid = np.geomspace(cfg.prior_band[0] * S0, op_swing, n_S + 4)
 
     # 1. global grid over (S, J) x a coarse grid of linear parts (pole, delay):
     #    the gain and bias are refitted by least squares for every candidate in
@@ -437,10 +468,14 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
     lo = max(0, n - search_samples)
     J_grid = np.linspace(0.0, J_max_ratio * S_ref, n_J)
     SS, JJ = np.meshgrid(S_grid, J_grid, indexing="ij")
+    wide = S0 is not None and S0 > 0 and S_grid[-1] > cfg.prior_band[1] * S0 * (1 + 1e-9)
+    if wide:
+        # J from 0 to J_max_ratio * S for each S of the widened grid
+        JJ = SS * np.linspace(0.0, J_max_ratio, n_J)[None, :]
     p_coarse = tau_grid(tau_max, 5)
     d_coarse = np.unique(np.round(np.geomspace(1, max_delay, 7)).astype(int))
     combos = [(i, int(d)) for i in range(p_coarse.size) for d in d_coarse]
-    rss, a_c, d_c = _grid_stage(opq, pvq, SS.ravel(), JJ.ravel(), p_coarse, combos, lo)
+    rss, a_c, d_c = _grid_stage(opq, pvq, SS.ravel(), JJ.ravel(), p_coarse, combos, lo, kid=kid)
     var = np.nanvar(pvq[lo:])
     m_lo = max(int(np.isfinite(pvq[lo:]).sum()), 1)
     cost = np.sqrt(rss / m_lo / max(var, 1e-300)).reshape(SS.shape)
@@ -453,12 +488,16 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
     #    wrong band moves the valve at other samples), which defeats simplex
     #    search, so the refinement is a finer grid.
     near = delays[np.abs(delays - int(d_c[ib])) <= max(2, int(d_c[ib]) // 2)]
-    v_b = _valve_paths(opq, np.array([S_b]), np.array([J_b]), np.zeros(1), float(n))
+    v_b = _valve_paths(opq, np.array([S_b]), np.array([J_b]), np.zeros(1), float(n), 0, kid)
     lin_b = fit_linear(v_b, pvq, 0, n, delays=near, poles=poles)
     a_b, d_b = lin_b.a, lin_b.d
     if refine:
         dS = float(S_grid[1] - S_grid[0]) if S_grid.size > 1 else 0.1 * S_ref
         dJ = float(J_grid[1] - J_grid[0]) if J_grid.size > 1 else 0.1 * S_ref
+        if wide:
+            # the grid step around the winner (the widened grid is log-spaced)
+            dS = S_b * (float(S_grid[1] / S_grid[0]) - 1.0)
+            dJ = S_b * J_max_ratio / max(n_J - 1, 1)
         lo_z = max(0, n - int(1.5 * search_samples))
         for _ in range(2):
             dS, dJ = dS / 3.0, dJ / 3.0
@@ -467,10 +506,10 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
             s_z, j_z = s_z[s_z > 0], j_z[j_z >= 0]
             Sz, Jz = np.meshgrid(s_z, j_z, indexing="ij")
             p_z, c_z = _local_combos(a_b, d_b, cfg.zoom_pole_power)
-            rz, _, _ = _grid_stage(opq, pvq, Sz.ravel(), Jz.ravel(), p_z, c_z, lo_z)
+            rz, _, _ = _grid_stage(opq, pvq, Sz.ravel(), Jz.ravel(), p_z, c_z, lo_z, kid=kid)
             k = int(np.argmin(rz))
             S_b, J_b = float(Sz.ravel()[k]), float(Jz.ravel()[k])
-            v_b = _valve_paths(opq, np.array([S_b]), np.array([J_b]), np.zeros(1), float(n))
+            v_b = _valve_paths(opq, np.array([S_b]), np.array([J_b]), np.zeros(1), float(n), 0, kid)
             lin_z = fit_linear(v_b, pvq, 0, n, delays=delays[np.abs(delays - d_b) <= 1],
                                poles=poles)
             a_b, d_b = lin_z.a, lin_z.d
@@ -480,19 +519,23 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
     #    (least squares per sample, same record) wins. The global grid can
     #    wander along the S-J ridge where the prior is good.
     if S0 is not None and S0 > 0:
-        lo_a = _burn_in(opq, S_b, J_b)
-        v_a = _valve_paths(opq, np.array([S_b]), np.array([J_b]), np.zeros(1), float(n - 1), 0)
+        if wide and S_b > cfg.prior_band[1] * S0:
+            # the global grid left the prior band: the joint search centres
+            # on its winner rather than on the prior
+            S_ref = S_b
+        lo_a = _burn_in(opq, S_b, J_b, kid)
+        v_a = _valve_paths(opq, np.array([S_b]), np.array([J_b]), np.zeros(1), float(n - 1), 0, kid)
         lin_a = fit_linear(v_a, pvq, lo_a, n, delays=delays[np.abs(delays - d_b) <= 2], poles=poles)
-        lo_0 = _burn_in(opq, S_ref, 0.0)
-        v_0 = _valve_paths(opq, np.array([S_ref]), np.zeros(1), np.zeros(1), float(n - 1), 0)
+        lo_0 = _burn_in(opq, S_ref, 0.0, kid)
+        v_0 = _valve_paths(opq, np.array([S_ref]), np.zeros(1), np.zeros(1), float(n - 1), 0, kid)
         # every other row: this fit only seeds the (S, J) grid
         lin_0 = fit_linear(v_0, pvq, lo_0, n, delays=delays, poles=poles, nb=2,
                            opp=OPPOSITE_TAP_GAIN, stride=2)
         # a third start: the linear part of a half-band jump (J = S/2), fitted
         # over every delay -- where both other starts settle on a long dead time
         # that a wrong jump buys (measured on noisy slow loops: J read ~0)
-        lo_h = _burn_in(opq, S_ref, 0.5 * S_ref)
-        v_h = _valve_paths(opq, np.array([S_ref]), np.array([0.5 * S_ref]), np.zeros(1), float(n - 1), 0)
+        lo_h = _burn_in(opq, S_ref, 0.5 * S_ref, kid)
+        v_h = _valve_paths(opq, np.array([S_ref]), np.array([0.5 * S_ref]), np.zeros(1), float(n - 1), 0, kid)
         lin_h = fit_linear(v_h, pvq, lo_h, n, delays=delays, poles=poles, stride=2)
         # a fourth: the linear part of OP itself (no valve), where every valve
         # start above freezes or lags the valve into a wrong pole (measured: the
@@ -510,16 +553,16 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
         S2, J2 = np.meshgrid(S_ref * (1.0 + S_SPAN * np.linspace(-1.0, 1.0, 9)),
                              S_ref * np.linspace(0.0, J_max_ratio, 16), indexing="ij")
         Sc, Jc = S2.ravel(), J2.ravel()
-        Vc = _valve_paths(opq, Sc, Jc, np.zeros(Sc.size), float(n - 1), 0)
+        Vc = _valve_paths(opq, Sc, Jc, np.zeros(Sc.size), float(n - 1), 0, kid)
         for k in range(2):
             if k and lin_r.d == lin_0.d and abs(np.log(lin_r.a / lin_0.a)) < 0.1:
                 break  # the linear part did not move: the J grid would not either
-            r = _candidate_rss(opq, pvq, Sc, Jc, lin_r.a, lin_r.d, lo_0, V=Vc)
+            r = _candidate_rss(opq, pvq, Sc, Jc, lin_r.a, lin_r.d, lo_0, V=Vc, kid=kid)
             if k == 0:
                 # the J = 0 linear part is biased by the missing jump; the
                 # first route's (fitted with its J) is the other start
                 for lin_s in (lin_a, lin_h, lin_l):
-                    r_s = _candidate_rss(opq, pvq, Sc, Jc, lin_s.a, lin_s.d, lo_0, V=Vc)
+                    r_s = _candidate_rss(opq, pvq, Sc, Jc, lin_s.a, lin_s.d, lo_0, V=Vc, kid=kid)
                     if r_s.min() < r.min():
                         r, lin_r = r_s, replace(lin_r, a=lin_s.a, d=lin_s.d)
             i_r = int(np.argmin(r))
@@ -527,11 +570,11 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
             Sg, Jg = np.meshgrid(S_r + S_ref * S_SPAN / 8.0 * np.linspace(-1.0, 1.0, 5),
                                  np.maximum(J_r + 0.1 * S_ref * np.linspace(-0.8, 0.8, 9), 0.0),
                                  indexing="ij")
-            r = _candidate_rss(opq, pvq, Sg.ravel(), Jg.ravel(), lin_r.a, lin_r.d, lo_0)
+            r = _candidate_rss(opq, pvq, Sg.ravel(), Jg.ravel(), lin_r.a, lin_r.d, lo_0, kid=kid)
             i_r = int(np.argmin(r))
             S_r, J_r = float(Sg.ravel()[i_r]), float(Jg.ravel()[i_r])
-            lo_c = _burn_in(opq, S_r, J_r)
-            v_c = _valve_paths(opq, np.array([S_r]), np.array([J_r]), np.zeros(1), float(n - 1), 0)
+            lo_c = _burn_in(opq, S_r, J_r, kid)
+            v_c = _valve_paths(opq, np.array([S_r]), np.array([J_r]), np.zeros(1), float(n - 1), 0, kid)
             lin_r = fit_linear(v_c, pvq, lo_c, n, delays=delays[np.abs(delays - lin_r.d) <= 3],
                                poles=poles, nb=2, opp=OPPOSITE_TAP_GAIN)
             if lin_c is None or lin_r.rss / max(lin_r.n_used, 1) < lin_c.rss / max(lin_c.n_used, 1):
@@ -543,7 +586,7 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
             d_b = lin_a.d
 
     # 4. the linear part of the winner, pole by Brent's method
-    v_b = _valve_paths(opq, np.array([S_b]), np.array([J_b]), np.zeros(1), float(n))
+    v_b = _valve_paths(opq, np.array([S_b]), np.array([J_b]), np.zeros(1), float(n), 0, kid)
     lin = fit_linear(v_b, pvq, 0, n, delays=np.array([d_b]), poles=poles)
 
     # 5. small ARX order: a second numerator tap where BIC says so
@@ -553,7 +596,7 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
     if m * np.log(max(lin2.rss, 1e-300) / max(lin.rss, 1e-300)) + np.log(m) < 0:
         lin = lin2
 
-    v_full = _valve_paths(op_f, np.array([S_b]), np.array([J_b]), np.zeros(1), float(op_f.size))
+    v_full = _valve_paths(op_f, np.array([S_b]), np.array([J_b]), np.zeros(1), float(op_f.size), 0, kid)
     proc = fit_process(lin, q, ts)
     K, tau_s, theta, num, den, delay = proc.K, proc.tau, proc.theta, proc.num, proc.den, proc.delay
     # the full-rate simulation from the ts-sample process
@@ -572,7 +615,7 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
 
 
 def valve_burn_in(op: np.ndarray, S: float, J: float, dS: float = 0.0,
-                  cap: int | None = None) -> tuple[np.ndarray, int]:
+                  cap: int | None = None, kid: int = KERNEL_CHOUDHURY) -> tuple[np.ndarray, int]:
     """One valve path and the sample from which its unknown initial state no longer matters.
 
     The valve's state when the record starts is unknown, and the Choudhury
@@ -588,7 +631,7 @@ def valve_burn_in(op: np.ndarray, S: float, J: float, dS: float = 0.0,
     Returns the path from engine.valves' initial state and that sample.
     """
     n = op.size
-    ref = _valve_paths(op, np.array([S]), np.array([J]), np.array([dS]), float(n - 1), 0)[0]
+    ref = _valve_paths(op, np.array([S]), np.array([J]), np.array([dS]), float(n - 1), 0, kid)[0]
     lim = n // 2 if cap is None else cap
     # the reference path starts where engine.valves starts a valve (at rest
     # where OP is): a valve stuck just after moving may never slip again on
@@ -605,29 +648,29 @@ def valve_burn_in(op: np.ndarray, S: float, J: float, dS: float = 0.0,
     for j, r in enumerate(rows):
         starts[j, : r.size] = r
     lo = _merge_sample(np.ascontiguousarray(op, dtype=float), float(S), float(J), float(dS),
-                       float(n - 1), starts, lengths, int(min(lim, n)))
+                       float(n - 1), starts, lengths, int(min(lim, n)), kid)
     return ref, int(lo)
 
 
-def _burn_in(opq: np.ndarray, S: float, J: float) -> int:
+def _burn_in(opq: np.ndarray, S: float, J: float, kid: int = KERNEL_CHOUDHURY) -> int:
     """Sample from which the valve's unknown initial state no longer matters (half the record at most)."""
-    return valve_burn_in(opq, S, J)[1]
+    return valve_burn_in(opq, S, J, kid=kid)[1]
 
 
-def _candidate_rss(opq, pvq, S, J, a, d, lo, nb=2, opp=OPPOSITE_TAP_GAIN, V=None):
+def _candidate_rss(opq, pvq, S, J, a, d, lo, nb=2, opp=OPPOSITE_TAP_GAIN, V=None, kid=KERNEL_CHOUDHURY):
     """Least-squares RSS of every (S, J) candidate with the linear part (a, d) fixed.
 
     ``V``: the candidates' valve paths when already at hand.
     """
     n = opq.size
     if V is None:
-        V = _valve_paths(opq, S, J, np.zeros(S.size), float(n - 1), 0)
+        V = _valve_paths(opq, S, J, np.zeros(S.size), float(n - 1), 0, kid)
     Fb = lowpass_bank(V, np.array([a]))[0]
     # every other row: neighbouring rows are nearly redundant (as in _grid_stage)
     return batch_gain_rss(Fb, pvq, int(d), nb, int(lo) + int(d) + nb, n, 2, float(opp))
 
 
-def _grid_stage(opq, pvq, S, J, poles, combos, lo, nb=1):
+def _grid_stage(opq, pvq, S, J, poles, combos, lo, nb=1, kid=KERNEL_CHOUDHURY):
     """Least-squares RSS of every (S, J) candidate, best over linear parts ``combos``.
 
     combos is a sequence of (pole index, delay); the valve paths and the
@@ -635,7 +678,7 @@ def _grid_stage(opq, pvq, S, J, poles, combos, lo, nb=1):
     candidate and the pole and delay each one chose.
     """
     n = opq.size
-    V = _valve_paths(opq, S, J, np.zeros(S.size), float(n))
+    V = _valve_paths(opq, S, J, np.zeros(S.size), float(n), 0, kid)
     Fb = lowpass_bank(V, poles)
     best = np.full(S.size, np.inf)
     a_b = np.zeros(S.size)
