@@ -540,6 +540,8 @@ def _advice(loop: Loop, op: np.ndarray, pv: np.ndarray, sticky: bool, S: float, 
     slip jump J comes from the identification; its process model is also the
     one the advice simulates."""
     J = float(mc.J) if mc is not None else float("nan")
+    if hf is not None and np.isfinite(hf.J):
+        J = float(hf.J)  # the identification's jump, fitted with the S reported
     if not sticky:
         return J, None
     if hf is None and np.isfinite(S) and S > 0 and not pv_frozen:

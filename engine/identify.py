@@ -60,7 +60,7 @@ from engine.linear_fit import (
 )
 from engine.series import dominant_period, fill_gaps
 from engine.simulate import DiscreteProcess
-from engine.valves import KERNEL_CHOUDHURY
+from engine.valves import KERNEL_CHOUDHURY, KERNEL_KANO, KERNEL_TLBT
 
 __all__ = ["HammersteinFit", "IdentifyConfig", "identify_hammerstein"]
 
@@ -95,6 +95,13 @@ class IdentifyConfig:
         log-spaced ((0.02, 0.5): from a band at the resolution of a valve
         positioner to one half of the travel, the largest a loop still cycles
         through).
+    kernels : tuple of int
+        Valve kernels (engine.valves ids: Choudhury, Kano, the He et al.
+        2007 two-layer binary tree) each searched in full; the fit with the
+        lowest NRMSE wins ((KERNEL_CHOUDHURY,): adding KERNEL_KANO doubles the
+        time and on bench/dev_friction.py moved S within 15 % from 0.24 to
+        0.25 and J within 40 % from 0.17 to 0.19 of 72 loops; Kano alone
+        0.31 and 0.16 but lost 6 of 53 J-sweep loops).
     swing_share : float
         With a prior, the S grid reaches up to this share of OP's swing
         (2nd to 98th percentile) where that exceeds ``prior_band[1] * S0``
@@ -111,11 +118,14 @@ class IdentifyConfig:
     blind_band: tuple[float, float] = (0.02, 0.5)
     zoom_pole_power: float = 0.85
     swing_share: float = 1.0
+    kernels: tuple[int, ...] = (KERNEL_CHOUDHURY,)
 
     def __post_init__(self) -> None:
         for name, (lo, hi) in (("prior_band", self.prior_band), ("blind_band", self.blind_band)):
             if not 0.0 < lo < hi:
                 raise InputError(f"{name} must be (lo, hi) with 0 < lo < hi, got {(lo, hi)!r}")
+        if not self.kernels or not set(self.kernels) <= {KERNEL_CHOUDHURY, KERNEL_KANO, KERNEL_TLBT}:
+            raise InputError(f"kernels must name the Choudhury, Kano or He (TLBT) valve, got {self.kernels!r}")
         if not 0.0 < self.zoom_pole_power < 1.0:
             raise InputError(f"zoom_pole_power must be in (0, 1), got {self.zoom_pole_power!r}")
 
@@ -340,8 +350,7 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
                          *, n_S: int = 11, n_J: int = 9, J_max_ratio: float = 1.5,
                          max_samples: int = 4000, search_samples: int = 2000,
                          min_period_samples: float = 24.0, max_delay: int | None = None,
-                         refine: bool = True, config: IdentifyConfig | None = None,
-                         kid: int = KERNEL_CHOUDHURY) -> HammersteinFit:
+                         refine: bool = True, config: IdentifyConfig | None = None) -> HammersteinFit:
     """Identify the Choudhury valve (S, J) and a FOPDT / ARX process from OP and PV.
 
     Parameters
@@ -408,6 +417,19 @@ def identify_hammerstein(op: np.ndarray, pv: np.ndarray, ts: float, S0: float | 
     (3.0, 1.5, 0.5)
     """
     cfg = config or IdentifyConfig()
+    best = None
+    for kid in cfg.kernels:
+        fit = _identify(op, pv, ts, S0, n_S, n_J, J_max_ratio, max_samples, search_samples,
+                        min_period_samples, max_delay, refine, cfg, kid)
+        if best is None or fit.nrmse < best.nrmse:
+            best = fit
+    assert best is not None  # IdentifyConfig requires one kernel at least
+    return best
+
+
+def _identify(op, pv, ts, S0, n_S, n_J, J_max_ratio, max_samples, search_samples, min_period_samples,
+              max_delay, refine, cfg, kid) -> HammersteinFit:
+    """:func:`identify_hammerstein` with one valve kernel ``kid``."""
     op = np.asarray(op, dtype=float)
     pv = np.asarray(pv, dtype=float)
     if op.ndim != 1 or pv.ndim != 1 or op.shape != pv.shape:

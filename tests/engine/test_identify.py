@@ -171,3 +171,28 @@ def test_slip_jump_within_40_percent_on_constant_setpoint_limit_cycles(case):
     fit = identify_hammerstein(sim.op, sim.pv, 1.0, S0=1.05 * S)
     assert abs(fit.J - J) <= 0.4 * J, (fit.S, fit.J)
     assert abs(fit.S - S) <= 0.25 * S
+
+
+SHORT_PRIOR_CASES = [
+    # process, PI (Kc, Ti), valve, S, J: lag-dominant loops, where PV keeps
+    # moving while the valve sticks and an ellipse reads the band a third short
+    # (an integrating loop, which the FOPDT linear part only approximates,
+    # still reads ~20 % short: not asserted)
+    ("lag_dominant", (1.0, 60.0), "kano", 6.0, 4.0),
+    ("lag_dominant", (1.0, 60.0), "choudhury", 5.0, 3.0),
+]
+
+
+@pytest.mark.parametrize("case", SHORT_PRIOR_CASES,
+                         ids=[f"{c[0]}-{c[2]}-S{c[3]}-J{c[4]}" for c in SHORT_PRIOR_CASES])
+def test_band_found_beyond_a_short_prior(case):
+    simulate = pytest.importorskip("engine.simulate")
+    from engine.valves import model_from_name
+
+    name, (Kc, Ti), valve, S, J = case
+    process = {"lag_dominant": simulate.fopdt(1.0, 120.0, 8.0)}[name]
+    sim = simulate.simulate_loop(process, simulate.PI(Kc, Ti, 1.0), model_from_name(valve, S, J), N,
+                                 sp=1.0, noise_var=1e-4, rng=11)
+    assert np.std(sim.op) > 0.25 * S  # the loop limit-cycles through the band
+    fit = identify_hammerstein(sim.op, sim.pv, 1.0, S0=0.35 * S)
+    assert abs(fit.S - S) <= 0.15 * S, (fit.S, fit.J)
