@@ -62,7 +62,6 @@ S_CASES = ([(f"T4.6 S{S}J{J}", Choudhury(float(S), float(J)), 0.0, float(S))
 #: the fit's cost surface is a needle: a seed 0.3 % off (10.096 against the
 #: whole record's 10.125) lands on 11.2.
 S_MISSED = {"T4.6 S10J5": "reported S 11.23 (identification on the fit part)",
-            "T4.6 S10J8": "reported S 11.85 (identification on the fit part)",
             "T4.5 var0.05": "reported S 6.97 (identification on the fit part)"}
 
 
