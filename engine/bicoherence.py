@@ -20,8 +20,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal as _signal
-from scipy import stats as _stats
 
 from engine.errors import InputError
 from engine.oscillation import prepare_series
@@ -353,6 +351,7 @@ def bicoherence_test(
     if nfft < 16:
         raise InputError(f"nfft must be >= 16, got {nfft}")
     if q > 1:
+        from scipy import signal as _signal
         a = _signal.decimate(a, q, ftype="fir", zero_phase=True)
     if a.size < 4 * nfft:
         raise InputError(f"x must have >= {4 * nfft * q} samples for nfft={nfft}, got {a.size * q}")
@@ -365,6 +364,7 @@ def bicoherence_test(
     k_eff = K_EFF_FACTOR * K if overlap > 0 else float(K)
     l_eff = max(1.0, L_EFF_FACTOR * L)
     mean = float(bic2.mean())
+    from scipy import stats as _stats
     crit_mean = float(_stats.chi2.ppf(1.0 - alpha, 2.0 * l_eff) / (2.0 * k_eff * l_eff))
     ngi = mean - crit_mean
     med = float(np.median(bic2))

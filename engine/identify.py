@@ -44,8 +44,6 @@ from dataclasses import dataclass, replace
 
 import numba
 import numpy as np
-from scipy import optimize
-from scipy.signal import lfilter, lfiltic
 
 from engine import valves as _valves
 from engine._jit import cache_depends_on as _cache_depends_on
@@ -521,6 +519,7 @@ def fit_linear(V: np.ndarray, y: np.ndarray, lo: int, hi: int, *,
         Fa = _lowpass_bank(np.ascontiguousarray(V), np.array([a]))
         return _solve(Fa[0], Z, y, best.d, nb, lo, hi, stride, opp)[1]
 
+    from scipy import optimize
     res = optimize.minimize_scalar(cost, bounds=(lo_t, hi_t), method="bounded",
                                    options={"xatol": 0.02})
     if res.fun < best.rss:
@@ -1132,5 +1131,6 @@ def _simulate_process(v: np.ndarray, num, den, delay: int) -> np.ndarray:
     a = np.asarray(den, float)
     gain = b.sum() / a.sum() if a.sum() != 0 else 0.0
     y0 = gain * v[0]
+    from scipy.signal import lfilter, lfiltic
     zi = lfiltic(b, a, y=np.full(a.size, y0), x=np.full(b.size, v[0]))
     return lfilter(b, a, v, zi=zi)[0]

@@ -17,7 +17,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import fft as _fft
-from scipy import stats as _stats
 
 from engine.errors import InputError, InsufficientData
 
@@ -409,6 +408,7 @@ def _dominant_frequency(a: np.ndarray, alpha: float = 1e-3) -> tuple[float, bool
     # ~0.6 w_eff degrees of freedom (log-mean efficiency), Hann correlation 1.94
     m_c = np.maximum(1.0, m[centres] / 1.94)
     w_c = np.maximum(2.0, 0.6 * wc / 1.94)
+    from scipy import stats as _stats
     crit_c = _stats.f(2.0 * m_c, 2.0 * w_c).isf(alpha / n_indep)
     crit = np.interp(np.log(sel), np.log(centres), crit_c)
     score = prom / crit

@@ -33,7 +33,6 @@ from typing import Protocol
 import numba
 import numpy as np
 import numpy.typing as npt
-from scipy import signal as _signal
 
 from engine import compensators as _compensators
 from engine import valves as _valves
@@ -161,6 +160,7 @@ class DiscreteProcess:
         u = np.asarray(u, dtype=float)
         num, den = self._arrays()
         b = np.concatenate([np.zeros(self.delay), num])
+        from scipy import signal as _signal
         return _signal.lfilter(b, den, u, axis=-1)
 
     def _arrays(self) -> tuple[np.ndarray, np.ndarray]:
@@ -353,6 +353,7 @@ class FilteredNoise:
         ts = float(t[1] - t[0]) if t.size > 1 else 1.0
         a = np.exp(-ts / self.tau)
         w = rng.standard_normal(t.size) * np.sqrt(self.var * (1 - a * a))
+        from scipy import signal as _signal
         return _signal.lfilter([1.0], [1.0, -a], w)
 
 
