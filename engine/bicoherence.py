@@ -20,9 +20,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
+from scipy import signal as _signal
+from scipy import stats as _stats
 
 from engine.errors import InputError
 from engine.oscillation import prepare_series
+from engine.series import spectrum_peak
 
 __all__ = [
     "BicoherenceResult",
@@ -130,7 +134,7 @@ def _principal_indices(nfft: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def bicoherence(
-    x: object, nfft: int = 128, overlap: float = 0.5
+    x: ArrayLike, nfft: int = 128, overlap: float = 0.5
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """Squared bicoherence over the principal domain (thesis eq. 2.6 / 4.4).
 
@@ -261,7 +265,7 @@ def _choose_nfft(n: int, period: float | None) -> tuple[int, int]:
 
 
 def bicoherence_test(
-    x: object,
+    x: ArrayLike,
     *,
     fundamental: float | None = None,
     nfft: int | None = None,
@@ -351,7 +355,6 @@ def bicoherence_test(
     if nfft < 16:
         raise InputError(f"nfft must be >= 16, got {nfft}")
     if q > 1:
-        from scipy import signal as _signal
         a = _signal.decimate(a, q, ftype="fir", zero_phase=True)
     if a.size < 4 * nfft:
         raise InputError(f"x must have >= {4 * nfft * q} samples for nfft={nfft}, got {a.size * q}")
@@ -364,7 +367,6 @@ def bicoherence_test(
     k_eff = K_EFF_FACTOR * K if overlap > 0 else float(K)
     l_eff = max(1.0, L_EFF_FACTOR * L)
     mean = float(bic2.mean())
-    from scipy import stats as _stats
     crit_mean = float(_stats.chi2.ppf(1.0 - alpha, 2.0 * l_eff) / (2.0 * k_eff * l_eff))
     ngi = mean - crit_mean
     med = float(np.median(bic2))
@@ -384,8 +386,9 @@ def bicoherence_test(
     if period is not None:
         f0d = q / period
     else:
-        pw = (np.abs(X[:, 2:top]) ** 2).mean(axis=0)
-        f0d = (2 + int(np.argmax(pw))) / nfft if pw.size else float("nan")
+        # the strongest averaged segment bin from bin 2 to top - 1
+        pw = (np.abs(X) ** 2).mean(axis=0)
+        f0d = spectrum_peak(np.arange(pw.size) / nfft, pw, (1.5 / nfft, (top - 0.5) / nfft))
     t3, _, _ = (
         harmonic_coupling(X, f0d, nfft) if np.isfinite(f0d) and 3 * f0d < 0.5 else (0.0, 0, 0)
     )

@@ -55,22 +55,20 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy import signal
 
+from engine.archive import ArchiveConfig, ArchiveFlags, detect_archive
 from engine.errors import InputError, InsufficientData
-from engine.identify import (
+from engine.identify import op_to_span, valve_burn_in
+from engine.linear_fit import (
     LinearFit,
-    _design_apply,
-    _fill_gaps,
-    _lowpass_bank,
-    _solve,
-    _tau_grid,
     decimation_factor,
-    dominant_period,
     fit_linear,
-    op_to_span,
+    fit_process,
     simulate_linear,
-    valve_burn_in,
+    tau_grid,
 )
+from engine.series import dominant_period, fill_gaps, peak_frequency
 from engine.types import Loop
 
 __all__ = ["CAUSES", "Finding", "ModelCheck", "ModelCheckConfig", "ModelStep", "check_model"]
@@ -124,6 +122,28 @@ class ModelCheckConfig:
     harmonic_tol : float
         A residual peak within this relative distance of a harmonic (or
         sub-harmonic) of the limit cycle counts as caused by it (0.08).
+    slip_band_factors : tuple of float
+        With J freed, the band S is also tried at these multiples of the prior
+        at the chosen J ((0.92, 0.96, 1.04, 1.08): with J > 0 the fit is very
+        sensitive to S, a band a few per cent too wide freezes the valve on
+        cycles that barely pass it; b3e6e9f measured the J-sweep model-check J
+        within 40 % on 100 -> 114 of 160 loops, ISDB 9/12, thesis 21/21, short
+        39/39 unchanged).
+    slip_j_grid : (float, float, int)
+        The slip jump's grid, ``numpy.linspace(lo, hi, n) * S`` ((0.1, 1.6, 16):
+        from a jump too small to matter to the overshoot pattern J > S of
+        Choudhury et al. 2005, thesis 3.3; no measurement recorded, set with
+        the model check in 613679e).
+    min_operating_range : float
+        The installed-characteristic extension is tried only where the valve
+        travels at least this much between its 5th and 95th percentile (20 %
+        of span: over a narrower range any characteristic is locally linear;
+        no measurement recorded, set in 70dd0a9).
+    peak_band : float
+        The residual's spectral peak is refined within ``1 -+ peak_band`` of
+        its Welch frequency on an 8-fold zero-padded periodogram (0.3: wider
+        than the Welch bin at the shortest segment, narrower than the next
+        harmonic).
     """
 
     fit_fraction: float = 0.7
@@ -133,6 +153,10 @@ class ModelCheckConfig:
     min_period_samples: float = 20.0
     max_delay: int | None = None
     harmonic_tol: float = 0.08
+    slip_band_factors: tuple[float, ...] = (0.92, 0.96, 1.04, 1.08)
+    slip_j_grid: tuple[float, float, int] = (0.1, 1.6, 16)
+    min_operating_range: float = 20.0
+    peak_band: float = 0.3
 
     def __post_init__(self) -> None:
         if not 0.3 <= self.fit_fraction <= 0.9:
@@ -288,6 +312,16 @@ class _Spec:
 
 
 @dataclass(frozen=True)
+class _Context:
+    """What every extension reads: the period, the settings, OP's span factor, the archive."""
+
+    per: float
+    cfg: ModelCheckConfig
+    g: float
+    archive: ArchiveFlags
+
+
+@dataclass(frozen=True)
 class _Fitted:
     spec: _Spec
     lin: LinearFit
@@ -322,14 +356,19 @@ class _Data:
         self.pv_archived: np.ndarray | None = None
         self.archived_pts: np.ndarray | None = None
 
-    def set_archive(self, kind: str) -> None:
-        """Mark the stored points of a compressed PV (NaN elsewhere) for fitting."""
+    def set_archive(self, kind: str, cfg: ArchiveConfig) -> None:
+        """Mark the stored points of a compressed PV (NaN elsewhere) for fitting.
+
+        A stored point is where the archive's read-back is not held
+        (``cfg.hold_tol``) or not on a straight line (``cfg.line_tol``), the
+        tolerances :func:`engine.archive.detect_archive` decided the kind with.
+        """
         x = self.pv
         scale = float(np.nanmax(x) - np.nanmin(x)) or 1.0
         if kind == "deadband":
-            pts = np.r_[True, np.abs(np.diff(x)) > 1e-7 * scale]
+            pts = np.r_[True, np.abs(np.diff(x)) > cfg.hold_tol * scale]
         else:
-            pts = np.r_[True, np.abs(np.diff(x, 2)) > 1e-6 * scale, True]
+            pts = np.r_[True, np.abs(np.diff(x, 2)) > cfg.line_tol * scale, True]
         self.pv_archived = np.where(pts, x, np.nan)
         self.archived_pts = pts
 
@@ -410,9 +449,8 @@ def _fit(spec: _Spec, data: _Data, *, search: str = "local", held: bool = True) 
         lin = fit_linear(V, y_fit, lo, data.n_fit, Z=Z, delays=delays, poles=data.poles,
                          integrating=True, nb=spec.nb, stride=data.stride)
     elif search == "fixed":
-        F = _lowpass_bank(np.ascontiguousarray(V), np.array([spec.a]))[0]
-        coef, rss, m = _solve(F, Z, y_fit, spec.d, spec.nb, lo, data.n_fit, data.stride)
-        lin = LinearFit(spec.a, spec.d, spec.nb, coef, rss, m, False)
+        lin = fit_linear(V, y_fit, lo, data.n_fit, Z=Z, delays=np.array([spec.d]), poles=np.array([spec.a]),
+                         refine=False, nb=spec.nb, stride=data.stride)
     else:
         if search == "full":
             delays, poles = data.delays, data.poles
@@ -424,11 +462,7 @@ def _fit(spec: _Spec, data: _Data, *, search: str = "local", held: bool = True) 
             poles = np.clip(spec.a ** np.array([1.0, 0.8, 1.25]), 0.0, 0.99999)
         lin = fit_linear(V, y_fit, lo, data.n_fit, Z=Z, delays=delays, poles=poles,
                          refine=(search in ("full", "wide")), nb=spec.nb, stride=data.stride)
-    if search == "fixed" and not spec.integrating:
-        # the filtered valve of the fixed pole is at hand: apply the fit to it
-        sim = _design_apply(F, np.ascontiguousarray(Z), lin.coef, lin.d, lin.nb)
-    else:
-        sim = simulate_linear(lin, V, Z)
+    sim = simulate_linear(lin, V, Z)
     sim = _output_map(spec, sim, pts)
     r = (data.pv[: data.n_fit] - sim[: data.n_fit])[lo:]
     rss_fit = float(np.nansum(r * r)) * data.n_fit / max(data.n_fit - lo, 1)
@@ -442,8 +476,7 @@ def _fit(spec: _Spec, data: _Data, *, search: str = "local", held: bool = True) 
 
 def _spectrum(r: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray, tuple[float, ...]]:
     """Periodogram of the residual (Welch, Hann) with its main peaks' periods (s)."""
-    x = _fill_gaps(r)
-    from scipy import signal
+    x = fill_gaps(r)
     x = signal.detrend(x)
     nper = int(min(x.size, 1024 if x.size >= 2048 else x.size))
     f, p = signal.welch(x, fs=1.0, nperseg=nper, detrend="constant")
@@ -457,17 +490,10 @@ def _spectrum(r: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray, tuple[f
     return ts / f, p, peaks
 
 
-def _peak_frequency(r: np.ndarray, f0: float) -> float:
+def _peak_frequency(r: np.ndarray, f0: float, band: float) -> float:
     """Refine a spectral peak near f0 (cycles/sample) on a zero-padded periodogram."""
-    x = _fill_gaps(r)
-    x = x - x.mean()
-    nfft = 1 << int(np.ceil(np.log2(8 * x.size)))
-    P = np.abs(np.fft.rfft(x * np.hanning(x.size), nfft)) ** 2
-    f = np.fft.rfftfreq(nfft)
-    band = (f > f0 * 0.7) & (f < f0 * 1.3)
-    if not band.any():
-        return f0
-    return float(f[band][np.argmax(P[band])])
+    f = peak_frequency(r, (f0 * (1.0 - band), f0 * (1.0 + band)), pad=8)
+    return f if np.isfinite(f) else f0
 
 
 def _harmonic_of(p: float, p_lc: float, tol: float) -> bool:
@@ -480,57 +506,6 @@ def _harmonic_of(p: float, p_lc: float, tol: float) -> bool:
         if 1 <= k <= 3 and abs(r / k - 1.0) <= tol:
             return True
     return False
-
-
-def _lattice(pv: np.ndarray) -> tuple[float, float, int] | None:
-    """PV resolution (q, offset, levels) when the values sit on a lattice, else None."""
-    x = pv[np.isfinite(pv)]
-    if x.size < 50:
-        return None
-    dx = np.abs(np.diff(x))
-    scale = float(np.ptp(x))
-    if scale <= 0:
-        return None
-    nz = dx[dx > 1e-9 * scale]
-    if nz.size < 10:
-        return None
-    q0 = float(np.percentile(nz, 2))
-    if q0 <= 1e-6 * scale:
-        return None
-    near = nz[nz < 1.5 * q0]
-    q = float(np.median(near)) if near.size else q0
-    r = (x - x[0]) / q
-    frac = np.abs(r - np.round(r))
-    levels = int(np.unique(np.round(r)).size)
-    if np.percentile(frac, 95) > 0.05 or levels > x.size / 4 or levels < 3:
-        return None
-    offset = float(x[0] - q * np.round(x[0] / q))
-    return q, offset, levels
-
-
-def _archive_kind(pv: np.ndarray) -> tuple[str, float, float] | None:
-    """Compression signature: ('deadband', E, share held) or ('swinging_door', E0, share linear)."""
-    x = pv[np.isfinite(pv)]
-    if x.size < 50:
-        return None
-    scale = float(np.ptp(x))
-    if scale <= 0:
-        return None
-    d1 = np.diff(x)
-    tol = 1e-7 * scale
-    held = float(np.mean(np.abs(d1) <= tol))
-    if held > 0.3:
-        jumps = np.abs(d1[np.abs(d1) > tol])
-        if jumps.size < 5:
-            return None
-        return "deadband", float(np.percentile(jumps, 5)), held
-    d2 = np.diff(x, 2)
-    lin = float(np.mean(np.abs(d2) <= 1e-6 * scale))
-    if lin > 0.3:
-        # the deviation is not in the data; start from the scale of the kinks
-        kinks = np.abs(d2[np.abs(d2) > 1e-6 * scale])
-        return "swinging_door", float(np.median(kinks)) if kinks.size else 0.01 * scale, lin
-    return None
 
 
 def _slips(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -586,6 +561,7 @@ def _describe(spec: _Spec, lin: LinearFit, ts: float, g: float) -> str:
 
 
 def _best_of(cands: list[_Spec], data: _Data, search: str = "fixed") -> _Fitted | None:
+    """The candidate of the lowest fit-part RSS (None for no candidate)."""
     best = None
     for sp in cands:
         f = _fit(sp, data, search=search, held=False)
@@ -594,7 +570,14 @@ def _best_of(cands: list[_Spec], data: _Data, search: str = "fixed") -> _Fitted 
     return best
 
 
-def _ext_slip_jump(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted] | None:
+def _best(first: _Spec, rest: list[_Spec], data: _Data) -> _Fitted:
+    """:func:`_best_of` of a candidate list that is never empty."""
+    best = _fit(first, data, search="fixed", held=False)
+    other = _best_of(rest, data)
+    return other if other is not None and other.rss_fit < best.rss_fit else best
+
+
+def _ext_slip_jump(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] | None:
     if cur.spec.J > 0 or cur.spec.S <= 0:
         return None
     S = cur.spec.S
@@ -605,7 +588,7 @@ def _ext_slip_jump(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted] 
     ev = ""
     if st.size >= 3:
         K = float(cur.lin.coef[0])
-        w = np.arange(cur.spec.d, cur.spec.d + max(3, int(ctx["per"] / 8) if np.isfinite(ctx["per"]) else 3))
+        w = np.arange(cur.spec.d, cur.spec.d + max(3, int(ctx.per / 8) if np.isfinite(ctx.per) else 3))
         idx = np.clip(st[:, None] + w[None, :], 0, data.n - 1)
         lead = np.nanmean(r[idx] * (sg * np.sign(K or 1.0))[:, None])
         ev = (f"after the {st.size} valve slips of the J=0 simulation the measured PV runs "
@@ -618,8 +601,9 @@ def _ext_slip_jump(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted] 
     base = cur.spec
     out = None
     for _ in range(2):
-        grid = S * np.linspace(0.1, 1.6, 16)
-        best = _best_of([replace(base, J=float(j)) for j in grid], data)
+        grid = S * np.linspace(*ctx.cfg.slip_j_grid)
+        cands = [replace(base, J=float(j)) for j in grid]
+        best = _best(cands[0], cands[1:], data)
         fine = best.spec.J + 0.1 * S * np.linspace(-0.8, 0.8, 9)
         best = _best_of([replace(base, J=float(j)) for j in fine if j > 0], data) or best
         full = _fit(best.spec, data, search="full")
@@ -628,10 +612,11 @@ def _ext_slip_jump(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted] 
         if full.spec.d == base.d and abs(np.log(full.spec.a / base.a)) < 0.1:
             break  # the linear part did not move: the J grid would not either
         base = replace(cur.spec, a=full.spec.a, d=full.spec.d)
+    assert out is not None  # the loop ran at least once
     # the band is a prior (an ellipse or cluster estimate) and with J > 0 the
     # fit is very sensitive to it (a band a few per cent too wide freezes the
     # valve on cycles that barely pass it): try it either side at the chosen J
-    alt = _best_of([replace(out.spec, S=float(S * f)) for f in (0.92, 0.96, 1.04, 1.08)], data)
+    alt = _best_of([replace(out.spec, S=float(S * f)) for f in ctx.cfg.slip_band_factors], data)
     if alt is not None and alt.rss_fit < out.rss_fit:
         fine = alt.spec.J + 0.1 * S * np.linspace(-0.8, 0.8, 9)
         alt = _best_of([replace(alt.spec, J=float(j)) for j in fine if j > 0], data) or alt
@@ -641,26 +626,26 @@ def _ext_slip_jump(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted] 
     return ev, out
 
 
-def _ext_drift(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted] | None:
+def _ext_drift(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] | None:
     if cur.spec.dS != 0 or cur.spec.S <= 0:
         return None
     op = data.op
     th = data.n // 3
-    from scipy import signal
     a1 = float(np.nanstd(signal.detrend(op[:th])))
     a3 = float(np.nanstd(signal.detrend(op[-th:])))
-    ev = (f"the OP oscillation changes over the record: std {_fmt(a1 / ctx['g'])} in the first third, "
-          f"{_fmt(a3 / ctx['g'])} in the last")
+    ev = (f"the OP oscillation changes over the record: std {_fmt(a1 / ctx.g)} in the first third, "
+          f"{_fmt(a3 / ctx.g)} in the last")
     S = cur.spec.S
     grid = S * np.linspace(-1.2, 1.2, 9)
     grid = grid[grid != 0]
-    best = _best_of([replace(cur.spec, dS=float(x)) for x in grid], data)
+    cands = [replace(cur.spec, dS=float(x)) for x in grid]
+    best = _best(cands[0], cands[1:], data)
     fine = best.spec.dS + S * 0.15 * np.linspace(-1, 1, 5)
     best = _best_of([replace(cur.spec, dS=float(x)) for x in fine], data) or best
     return ev, _fit(best.spec, data, search="full")
 
 
-def _ext_disturbance(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted] | None:
+def _ext_disturbance(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] | None:
     if cur.spec.f_dist is not None:
         return None
     r = (data.pv - cur.sim)[: data.n_fit]
@@ -670,7 +655,7 @@ def _ext_disturbance(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted
     # the limit cycle is the simulation's own oscillation (the measured PV may
     # be dominated by the very load being looked for)
     p_lc = dominant_period(cur.sim)
-    tol = ctx["cfg"].harmonic_tol
+    tol = ctx.cfg.harmonic_tol
     cand = [pk for pk in peaks[:3] if 4.0 < pk < data.n_fit / 3]
     if not cand:
         return None
@@ -681,16 +666,17 @@ def _ext_disturbance(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted
     ts = data.ts
     best = None
     for P in cand[:2]:
-        f0 = _peak_frequency(r, 1.0 / P)
+        f0 = _peak_frequency(r, 1.0 / P, ctx.cfg.peak_band)
         # the frequency must be right to a fraction of a cycle over the held-out part
         fs = f0 + (0.25 / data.n) * np.arange(-2, 3)
         b = _best_of([replace(cur.spec, f_dist=float(f)) for f in fs if f > 0], data)
         if b is not None and (best is None or b.rss_fit < best.rss_fit):
             best = b
+    if best is None or best.spec.f_dist is None:
+        return None
     f0 = best.spec.f_dist
     # share of the residual's power within +-10 % of the peak frequency
-    from scipy import signal
-    fr, pr = signal.periodogram(signal.detrend(_fill_gaps(r)), fs=1.0)
+    fr, pr = signal.periodogram(signal.detrend(fill_gaps(r)), fs=1.0)
     band = (fr > 0.9 * f0) & (fr < 1.1 * f0)
     share = float(pr[band].sum() / pr.sum()) if pr.sum() > 0 else 0.0
     ev = (f"residual has a {_fmt(ts / f0)} s peak ({100 * share:.0f} % of its power) that the valve "
@@ -704,7 +690,7 @@ def _ext_disturbance(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted
     return ev, _fit(best.spec, data, search="wide")
 
 
-def _ext_integrating(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted] | None:
+def _ext_integrating(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] | None:
     if cur.spec.integrating:
         return None
     r = (data.pv - cur.sim)[: data.n_fit]
@@ -718,7 +704,7 @@ def _ext_integrating(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted
     return ev, f
 
 
-def _ext_nonlinearity(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted] | None:
+def _ext_nonlinearity(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] | None:
     if cur.spec.beta != 0.0:
         return None
     r = (data.pv - cur.sim)[: data.n_fit]
@@ -730,32 +716,35 @@ def _ext_nonlinearity(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitte
     beta, *_ = np.linalg.lstsq(X, r[ok], rcond=None)
     r2 = 1 - np.var(r[ok] - X @ beta) / (np.var(r[ok]) or 1.0)
     lo, hi = np.percentile(v, [5, 95])
-    if hi - lo < 20.0:
+    if hi - lo < ctx.cfg.min_operating_range:
         # over a narrow operating range any characteristic is locally linear
         return None
-    g = ctx["g"]
+    g = ctx.g
     ev = (f"the residual depends on the operating point: a quadratic in the valve position "
           f"({_fmt(lo / g)} to {_fmt(hi / g)}) explains {100 * r2:.0f} % of it")
     betas = np.array([-4.0, -2.5, -1.5, -0.75, 0.75, 1.5, 2.5, 4.0])
-    best = _best_of([replace(cur.spec, beta=float(b)) for b in betas], data)
+    cands = [replace(cur.spec, beta=float(b)) for b in betas]
+    best = _best(cands[0], cands[1:], data)
     fine = np.clip(best.spec.beta * np.array([0.7, 0.85, 1.15, 1.3]), -4.5, 4.5)
     best = _best_of([best.spec] + [replace(cur.spec, beta=float(b)) for b in fine], data) or best
     return ev, _fit(best.spec, data, search="full")
 
 
-def _ext_quantization(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted] | None:
-    if cur.spec.quant is not None or cur.spec.comp is not None or ctx["lattice"] is None:
+def _ext_quantization(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] | None:
+    arc = ctx.archive
+    if cur.spec.quant is not None or cur.spec.comp is not None or not arc.quantized:
         return None
-    q, off, levels = ctx["lattice"]
+    q, off, levels = arc.step, arc.offset, arc.levels
     ev = (f"PV takes only {levels} levels spaced {_fmt(q)} "
           f"({_fmt(q / (np.nanstd(data.pv) or 1))} of its std)")
     return ev, _fit(replace(cur.spec, quant=(q, off)), data, search="fixed")
 
 
-def _ext_compression(cur: _Fitted, data: _Data, ctx: dict) -> tuple[str, _Fitted] | None:
-    if cur.spec.comp is not None or cur.spec.quant is not None or ctx["archive"] is None:
+def _ext_compression(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] | None:
+    arc = ctx.archive
+    if cur.spec.comp is not None or cur.spec.quant is not None or not arc.compressed:
         return None
-    kind, E0, share = ctx["archive"]
+    kind, E0, share = arc.kind, arc.deviation, arc.share
     n_pts = int(data.archived_pts.sum()) if data.archived_pts is not None else 0
     if kind == "deadband":
         ev = (f"{100 * share:.0f} % of PV samples repeat the previous value although PV is not on a "
@@ -780,18 +769,19 @@ _EXTENSIONS = {
 
 def _extension_sentence(cause: str, spec: _Spec, before: float, after: float, ts: float,
                         g: float) -> str:
+    nan = float("nan")
     what = {
         "slip_jump": lambda: f"freed the slip jump: J = {_fmt(spec.J / g)} (S = {_fmt(spec.S / g)})",
-        "external_disturbance": lambda: f"added a sinusoidal load of period {_fmt(ts / spec.f_dist)} s",
+        "external_disturbance": lambda: f"added a sinusoidal load of period {_fmt(ts / (spec.f_dist or nan))} s",
         "integrating_process": lambda: "replaced the first-order lag by an integrator with dead time",
         "valve_nonlinearity": lambda: (
             f"added an installed characteristic ({'equal-percentage' if spec.beta > 0 else 'quick-opening'}"
             f"-like, beta = {_fmt(spec.beta)}: gain x{_fmt(np.exp(abs(spec.beta)) if spec.beta else 1.0)} "
             f"across the span)"),
-        "quantization": lambda: f"quantized the simulated PV at {_fmt(spec.quant[0])}",
+        "quantization": lambda: f"quantized the simulated PV at {_fmt(spec.quant[0] if spec.quant else nan)}",
         "historian_compression": lambda: (
             f"fitted the process on the stored points only and read the simulated PV back "
-            f"through the archive ({'held between' if spec.comp[0] == 'deadband' else 'interpolated between'} "
+            f"through the archive ({'held between' if spec.comp and spec.comp[0] == 'deadband' else 'interpolated between'} "
             f"its time stamps)"),
         "stiction_drift": lambda: (f"let S drift linearly from {_fmt((spec.S - spec.dS / 2) / g)} "
                                    f"to {_fmt((spec.S + spec.dS / 2) / g)}"),
@@ -888,7 +878,7 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None)
     if not np.isfinite(loop.op).any() or np.nanstd(loop.op) == 0:
         raise InputError(f"loop {loop.name!r}: op is constant; a manual or stuck loop has no model to check")
 
-    op_full, _, g = op_to_span(_fill_gaps(loop.op))
+    op_full, _, g = op_to_span(fill_gaps(loop.op))
     pv_full = np.asarray(loop.pv, float)
     per_full = dominant_period(pv_full)
     q = decimation_factor(loop.n, per_full, max_samples=cfg.max_samples,
@@ -905,19 +895,11 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None)
     max_delay = int(min(max_delay, n_fit // 10))
     delays = np.arange(1, max_delay + 1)
     tau_max = min(n_fit / 5.0, 5 * per if np.isfinite(per) else n_fit / 5.0)
-    poles = _tau_grid(ts, tau_max, 10)
+    poles = tau_grid(tau_max, 10)
     data = _Data(op, pv, ts, n_fit, delays, poles)
-    ctx = {
-        "per": per,
-        "cfg": cfg,
-        "g": g,
-        "lattice": _lattice(pv_full),
-        "archive": None,
-    }
-    if ctx["lattice"] is None:
-        ctx["archive"] = _archive_kind(pv_full)
-        if ctx["archive"] is not None:
-            data.set_archive(ctx["archive"][0])
+    ctx = _Context(per=per, cfg=cfg, g=g, archive=detect_archive(pv_full))
+    if ctx.archive.compressed:
+        data.set_archive(ctx.archive.kind, ArchiveConfig())
 
     base = _fit(_Spec(S=float(S) * g), data, search="full")
     base_step = ModelStep(_describe(base.spec, base.lin, ts, g), base.nrmse, base.sim)
@@ -962,6 +944,8 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None)
     residual = pv - base.sim
     period_s, power, peaks = _spectrum(residual, ts)
     t = loop.t0 + loop.ts * q * np.arange(n)
+    # the final linear part in the loop's own sampling time and OP units
+    proc = fit_process(cur.lin, q, loop.ts)
     return ModelCheck(
         baseline=base_step, findings=tuple(findings), final=steps[-1], steps=tuple(steps),
         t=t, t_split=float(t[n_fit]) if n_fit < n else float(t[-1]), pv=pv, op=np.asarray(loop.op, float)[::q],
@@ -969,25 +953,9 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None)
         valve=(base.v - 50.0) / g + _op_centre(loop.op, g), period_s=period_s, power=power,
         peaks_s=peaks, limit_cycle_s=float(per * ts) if np.isfinite(per) else float("nan"),
         decimation=q, S=float(cur.spec.S / g), J=float(cur.spec.J / g),
-        **_process_fields(cur.lin, q, loop.ts, g),
+        K=proc.K * g, tau=proc.tau, theta=proc.theta,
+        process=(tuple(x * g for x in proc.num), proc.den, proc.delay, proc.ts),
     )
-
-
-def _process_fields(lin: LinearFit, q: int, ts: float, g: float) -> dict:
-    """The fitted linear part in the loop's own sampling time and OP units."""
-    b = np.asarray(lin.coef[: lin.nb], float) * g
-    K = float(b.sum())
-    delay = max(1, int(round(lin.d * q)))
-    if lin.integrating:
-        # running sum on the analysed grid: per original sample the gain is K / q
-        kps = K / q
-        return {"K": kps / ts, "tau": 0.0, "theta": float((delay - 1) * ts),
-                "process": ((kps,), (1.0, -1.0), delay, float(ts))}
-    tau = float(-q * ts / np.log(lin.a)) if 0.0 < lin.a < 1.0 else 0.0
-    a1 = float(np.exp(-ts / tau)) if tau > 0 else 0.0
-    num = (K * (1.0 - a1),) if q > 1 else tuple(float(x * (1.0 - a1)) for x in b)
-    return {"K": K, "tau": tau, "theta": float((delay - 1) * ts),
-            "process": (num, (1.0, -a1), delay, float(ts))}
 
 
 def _op_centre(op: np.ndarray, g: float) -> float:
