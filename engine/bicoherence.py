@@ -21,8 +21,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy import signal as _signal
-from scipy import stats as _stats
 
 from engine.errors import InputError
 from engine.oscillation import prepare_series
@@ -355,6 +353,7 @@ def bicoherence_test(
     if nfft < 16:
         raise InputError(f"nfft must be >= 16, got {nfft}")
     if q > 1:
+        from scipy import signal as _signal
         a = _signal.decimate(a, q, ftype="fir", zero_phase=True)
     if a.size < 4 * nfft:
         raise InputError(f"x must have >= {4 * nfft * q} samples for nfft={nfft}, got {a.size * q}")
@@ -366,6 +365,7 @@ def bicoherence_test(
     L = bic2.size
     k_eff = K_EFF_FACTOR * K if overlap > 0 else float(K)
     l_eff = max(1.0, L_EFF_FACTOR * L)
+    from scipy import stats as _stats
     mean = float(bic2.mean())
     crit_mean = float(_stats.chi2.ppf(1.0 - alpha, 2.0 * l_eff) / (2.0 * k_eff * l_eff))
     ngi = mean - crit_mean

@@ -35,7 +35,6 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
-from scipy import optimize
 
 from engine.errors import InputError
 from engine.simulate import DiscreteProcess
@@ -363,6 +362,7 @@ def fit_linear(V: np.ndarray, y: np.ndarray, lo: int, hi: int, *,
         Fa = lowpass_bank(np.ascontiguousarray(V), np.array([a]))
         return _solve(Fa[0], Z, y, best.d, nb, lo, hi, stride, opp)[1]
 
+    from scipy import optimize
     res = optimize.minimize_scalar(cost, bounds=(lo_t, hi_t), method="bounded",
                                    options={"xatol": 0.02})
     if res.fun < best.rss:

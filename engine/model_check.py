@@ -55,7 +55,6 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy import signal
 
 from engine.archive import ArchiveConfig, ArchiveFlags, detect_archive
 from engine.errors import InputError, InsufficientData
@@ -477,6 +476,7 @@ def _fit(spec: _Spec, data: _Data, *, search: str = "local", held: bool = True) 
 def _spectrum(r: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray, tuple[float, ...]]:
     """Periodogram of the residual (Welch, Hann) with its main peaks' periods (s)."""
     x = fill_gaps(r)
+    from scipy import signal
     x = signal.detrend(x)
     nper = int(min(x.size, 1024 if x.size >= 2048 else x.size))
     f, p = signal.welch(x, fs=1.0, nperseg=nper, detrend="constant")
@@ -631,6 +631,7 @@ def _ext_drift(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] 
         return None
     op = data.op
     th = data.n // 3
+    from scipy import signal
     a1 = float(np.nanstd(signal.detrend(op[:th])))
     a3 = float(np.nanstd(signal.detrend(op[-th:])))
     ev = (f"the OP oscillation changes over the record: std {_fmt(a1 / ctx.g)} in the first third, "
@@ -676,6 +677,7 @@ def _ext_disturbance(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fi
         return None
     f0 = best.spec.f_dist
     # share of the residual's power within +-10 % of the peak frequency
+    from scipy import signal
     fr, pr = signal.periodogram(signal.detrend(fill_gaps(r)), fs=1.0)
     band = (fr > 0.9 * f0) & (fr < 1.1 * f0)
     share = float(pr[band].sum() / pr.sum()) if pr.sum() > 0 else 0.0

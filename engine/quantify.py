@@ -15,7 +15,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.interpolate import CubicSpline
 
 from engine.bicoherence import filter_band
 from engine.errors import InputError, InsufficientData
@@ -526,6 +525,7 @@ def quantify(
     t = np.arange(s0, s1, dtype=float)
     k = max(1, min(int(upsample), int(max_points) // max(s1 - s0, 1)))
     tt = np.linspace(s0, s1 - 1, max(8, (s1 - s0 - 1) * k + 1))
+    from scipy.interpolate import CubicSpline
     ox = CubicSpline(t, opf[s0:s1])(tt)
     py = CubicSpline(t, pvf[s0:s1])(tt)
     nan = float("nan")
