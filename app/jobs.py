@@ -74,7 +74,7 @@ def analyse_loop(loop: Any) -> dict:
 
     t = time.perf_counter()
     try:
-        report = _clean(report_from_diagnosis(diagnose(loop)))
+        report = _clean(report_from_diagnosis(diagnose(loop), plots=True))  # stored for the dashboard
         return {"report": report, "error": None, "elapsed_s": time.perf_counter() - t}
     except Exception as e:  # noqa: BLE001 - one loop's failure is recorded, never fatal
         msg = str(e).strip() or type(e).__name__

@@ -12,7 +12,7 @@ from engine.diagnose import LoopDiagnosis
 from engine.model_check import Finding, ModelCheck, ModelStep
 from engine.stickslip import StickSlipResult
 
-__all__ = ["report_from_diagnosis", "json_safe"]
+__all__ = ["report_from_diagnosis", "plots_from_diagnosis", "json_safe"]
 
 MAX_POINTS = 2000
 MAP_SIZE = 64
@@ -132,7 +132,13 @@ def _model_check_plot(mc: ModelCheck | None) -> dict | None:
             "t_split": json_safe(mc.t_split)}
 
 
-def _plots(d: LoopDiagnosis) -> dict:
+def plots_from_diagnosis(d: LoopDiagnosis) -> dict:
+    """The dashboard's plot data of one diagnosed loop (``report["plots"]``): downsampled
+    phase plot, bicoherence map, Yamashita counts, model-check series, evidence, episodes.
+
+    Not in the report unless asked: it is 98 % of a full report's bytes, and only the
+    dashboard and the HTML export draw it.
+    """
     y = d.yamashita
     yam = None
     if y is not None:
@@ -163,19 +169,21 @@ def _stickslip_reason(d: LoopDiagnosis, ss: StickSlipResult | None) -> str | Non
     return rows[0] if rows else ss.reason
 
 
-def report_from_diagnosis(d: LoopDiagnosis) -> dict:
+def report_from_diagnosis(d: LoopDiagnosis, *, plots: bool = False) -> dict:
     """The CONTRACT section 3 report of one diagnosed loop.
 
     Parameters
     ----------
     d : LoopDiagnosis
         From :func:`engine.diagnose.diagnose`.
+    plots : bool
+        Add ``plots`` (:func:`plots_from_diagnosis`); without them the report is a few KB.
 
     Returns
     -------
     dict
         JSON-serialisable (NaN and inf as None, numpy as python) with every key
-        of the contract, ``plots`` for the dashboard, and ``evidence``,
+        of the contract, ``plots`` if asked, and ``evidence``,
         ``stickslip``, ``reason``, ``score``, ``failures`` beside them.
     """
     loop = d.loop
@@ -223,6 +231,7 @@ def report_from_diagnosis(d: LoopDiagnosis) -> dict:
                       "reason": _stickslip_reason(d, ss)},
         "failures": {k: str(v) for k, v in d.failures.items()},
     }
-    report["plots"] = _plots(d)
+    if plots:
+        report["plots"] = plots_from_diagnosis(d)
     # Every value above went through json_safe / _float_list already.
     return report

@@ -88,9 +88,11 @@ async def _known(store: Any, loop: str) -> Any:
 async def get_report(
     loop: str, store: StoreDep, _who: Reader,
     analysis_id: Annotated[int | None, Query(ge=1, le=2**31 - 1, description="an older analysis (see /history)")] = None,
-    plots: Annotated[bool, Query(description="include report['plots'] for the dashboard")] = True,
+    plots: Annotated[bool, Query(description="include report['plots'] (the dashboard's plot arrays, 98 % of "
+                                             "the bytes; also GET /loops/{loop}/plots)")] = False,
 ) -> Response:
-    """The latest (or the given) analysis of the loop: exactly the CONTRACT section 3 keys, plus ``plots``."""
+    """The latest (or the given) analysis of the loop: the CONTRACT section 3 keys (a few KB);
+    ``plots=1`` adds ``plots``."""
     await _known(store, loop)
     got = await run_in_threadpool(functools.partial(store.report, loop, analysis_id, raw=plots))
     if got is None:
@@ -104,6 +106,26 @@ async def get_report(
     report = got["report"]
     report.pop("plots", None)
     return JSONResponse(report, headers=headers)
+
+
+@router.get("/{loop:path}/plots", summary="The plot data of the loop's report (what the dashboard draws)",
+            response_model=dict[str, Any],
+            responses={404: {"model": Problem}, 409: {"model": Problem, "description": "not analysed yet"}})
+async def get_plots(
+    loop: str, store: StoreDep, _who: Reader,
+    analysis_id: Annotated[int | None, Query(ge=1, le=2**31 - 1, description="an older analysis (see /history)")] = None,
+) -> Response:
+    """``report['plots']`` of the latest (or the given) analysis: ``{phase, bicoherence, yamashita,
+    model_check, evidence, stickslip}`` (each may be null), with the analysis id in X-Analysis-Id."""
+    await _known(store, loop)
+    got = await run_in_threadpool(store.report, loop, analysis_id)
+    if got is None:
+        if analysis_id is not None:
+            raise HTTPException(404, detail=f"loop {loop!r} has no analysis {analysis_id}")
+        state = await run_in_threadpool(store.pending_loop_state, loop)
+        raise HTTPException(409, detail=f"loop {loop!r} has no analysis yet (its job is {state or 'not queued'})")
+    headers = {"X-Analysis-Id": str(got["analysis_id"]), "X-Analysed-At": iso(got["analysed_at"]) or ""}
+    return JSONResponse(got["report"].get("plots") or {}, headers=headers)
 
 
 @router.get("/{loop:path}/history", response_model=History, summary="S and verdict over time",

@@ -362,7 +362,12 @@ async function load() {
     return;
   }
   try {
-    report = await api(base + "/report");
+    // The report is a few KB; its plot arrays come from their own route, for the analysis just read.
+    const resp = await api(base + "/report", { raw: true });
+    report = await resp.json();
+    const id = resp.headers.get("X-Analysis-Id");
+    // without plots the figures say "not available"; the summary still shows
+    report.plots = await api(`${base}/plots` + (id ? `?analysis_id=${encodeURIComponent(id)}` : "")).catch(() => null);
   } catch (err) {
     say(msg, err.status === 404 ? `No analysed loop named “${loop}”.` : `Could not load the report: ${err.message}`, "error");
     for (const id of PLOT_IDS) na(id, "not available");

@@ -39,10 +39,22 @@ def test_upload_job_list_report_history_series(tmp_path: pathlib.Path, db_url: s
         assert row["FC101"]["verdict"] == "stiction" and tri["loops"][0]["loop"] == "FC101"
         assert row["FC101"]["S"] is not None and row["FC101"]["S"] > 1.0
 
-        rep = c.get("/api/v1/loops/FC101/report").json()
+        r = c.get("/api/v1/loops/FC101/report")
+        rep = r.json()
         for k in REPORT_KEYS:
             assert k in rep, k
         assert rep["loop"] == "FC101" and rep["n"] == 2000
+        # The plot arrays are not in the report by default: they come from /plots or ?plots=1,
+        # the same analysis's, and are most of the bytes.
+        assert "plots" not in rep and len(r.content) < 16_000
+        full = c.get("/api/v1/loops/FC101/report", params={"plots": 1})
+        pl = c.get("/api/v1/loops/FC101/plots", params={"analysis_id": r.headers["X-Analysis-Id"]})
+        assert pl.status_code == 200 and pl.headers["X-Analysis-Id"] == r.headers["X-Analysis-Id"]
+        assert full.json()["plots"] == pl.json() and {k: v for k, v in full.json().items() if k != "plots"} == rep
+        assert {"phase", "bicoherence", "yamashita", "model_check", "evidence", "stickslip"} <= set(pl.json())
+        assert len(pl.content) > 5 * len(r.content)
+        assert c.get("/api/v1/loops/NOPE/plots").status_code == 404
+        assert c.get("/api/v1/loops/FC101/plots", params={"analysis_id": 999999}).status_code == 404
 
         hist = c.get("/api/v1/loops/FC101/history").json()
         assert len(hist["history"]) == 1 and hist["history"][0]["verdict"] == rep["verdict"]
@@ -230,7 +242,7 @@ def test_health_ready_metrics_openapi(tmp_path: pathlib.Path, db_url: str) -> No
         assert "loopscope_analysis_seconds" in m and "loopscope_jobs_by_state" in m
         spec = c.get("/openapi.json").json()
         for path in ("/api/v1/datasets", "/api/v1/loops/{loop}/samples", "/api/v1/jobs/{job_id}",
-                     "/api/v1/loops", "/api/v1/loops/{loop}/report", "/api/v1/loops/{loop}/series",
+                     "/api/v1/loops", "/api/v1/loops/{loop}/report", "/api/v1/loops/{loop}/plots", "/api/v1/loops/{loop}/series",
                      "/api/v1/loops/{loop}/history", "/healthz", "/readyz"):
             assert path in spec["paths"], path
         assert "multipart/form-data" in spec["paths"]["/api/v1/datasets"]["post"]["requestBody"]["content"]

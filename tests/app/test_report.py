@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from app.report import json_safe, report_from_diagnosis
+from app.report import json_safe, plots_from_diagnosis, report_from_diagnosis
 from engine.diagnose import DiagnoseConfig, diagnose
 from engine.simulate import PI, simulate_loop, thesis_process
 from engine.types import Loop
@@ -23,12 +23,12 @@ CONTRACT = {
 }
 
 
-def _report(with_mv=True, n=1500, full=True):
+def _report(with_mv=True, n=1500, full=True, plots=False):
     s = simulate_loop(thesis_process(), PI(0.15, 1.0), Choudhury(6.0, 4.0), n + 200, rng=0)
     loop = Loop(pv=s.pv[200:], op=s.op[200:], sp=s.sp[200:], mv=s.mv[200:] if with_mv else None, ts=1.0,
                 name="TIC101")
     cfg = None if full else DiagnoseConfig(model_check=False, compensation=False)
-    return report_from_diagnosis(diagnose(loop, cfg))
+    return report_from_diagnosis(diagnose(loop, cfg), plots=plots)
 
 
 def test_contract_keys_and_json():
@@ -62,8 +62,21 @@ def test_slow_swing_in_seconds():
     assert r["verdict"] == "inconclusive" and "at least 3 cycles" in r["reason"]
 
 
+def test_plots_only_on_request():
+    """The plot arrays are 98 % of a full report: without ``plots=True`` they are never built,
+    and what is left is a few KB with every other key unchanged."""
+    s = simulate_loop(thesis_process(), PI(0.15, 1.0), Choudhury(6.0, 4.0), 4000, rng=0)
+    d = diagnose(s.to_loop(name="FIC9", with_mv=False))
+    lean, full = report_from_diagnosis(d), report_from_diagnosis(d, plots=True)
+    assert "plots" not in lean and set(full) - set(lean) == {"plots"}
+    assert {k: v for k, v in full.items() if k != "plots"} == lean
+    assert full["plots"] == plots_from_diagnosis(d)
+    size = len(json.dumps(lean, allow_nan=False))
+    assert size < 16_000 and 5 * size < len(json.dumps(full, allow_nan=False))
+
+
 def test_plots_block():
-    r = _report(with_mv=False, full=False)
+    r = _report(with_mv=False, full=False, plots=True)
     p = r["plots"]
     assert {"phase", "bicoherence", "yamashita", "model_check", "evidence", "stickslip"} <= set(p)
     assert len(p["phase"]["op"]) <= 2000
@@ -81,7 +94,7 @@ def test_model_check_plots_align_op_residual_and_phase():
     OP is the loop's own OP on that grid."""
     s = simulate_loop(thesis_process(), PI(0.15, 1.0), Choudhury(6.0, 4.0), 1700, rng=0)
     loop = Loop(pv=s.pv[200:], op=s.op[200:], sp=s.sp[200:], ts=1.0, name="FIC7")
-    mc = report_from_diagnosis(diagnose(loop))["plots"]["model_check"]
+    mc = report_from_diagnosis(diagnose(loop), plots=True)["plots"]["model_check"]
     n = len(mc["t"])
     assert n > 100 and all(len(mc[k]) == n for k in ("op", "pv", "baseline", "final", "residual"))
     pv, base, res = (np.asarray(mc[k], float) for k in ("pv", "baseline", "residual"))

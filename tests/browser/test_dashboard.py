@@ -148,7 +148,7 @@ def test_upload_triage_loop_page_and_exports(server, page, shot, downloads_dir, 
     # --- the sticky loop is on top ---------------------------------------------------------
     first = page.locator("#loops-body tr").first
     assert first.get_attribute("data-loop") == STICKY, page.inner_text("#loops-body")
-    report = _get_json(server, f"/api/v1/loops/{STICKY}/report")
+    report = _get_json(server, f"/api/v1/loops/{STICKY}/report?plots=1")
     assert report["verdict"] == "stiction"
     assert "stiction" in first.inner_text()
     assert first.get_attribute("data-severity") in ("severe", "stiction")
