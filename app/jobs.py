@@ -82,6 +82,12 @@ def analyse_loop(loop: Any) -> dict:
                 "elapsed_s": time.perf_counter() - t}
 
 
+def _warm_worker() -> None:
+    """Import what :func:`analyse_loop` needs (run once on each new worker process)."""
+    import app.report  # noqa: F401
+    import engine.diagnose  # noqa: F401
+
+
 def parse_file(path: str, data_dir: str, version: str, part: str, *, name: str | None,
                mapping: Any, ts: float | None, loop_type: str | None) -> dict:
     """Read one uploaded file with ``app.ingest.read_loops`` and write each loop as Parquet.
@@ -289,7 +295,12 @@ class JobRunner:
     scheduler : str or None
         Dask scheduler address; None starts an in-process LocalCluster.
     threads : int
-        Threads of the in-process worker.
+        Threads of the in-process worker (``processes=0``).
+    processes : int
+        Without a scheduler: this many single-threaded worker processes, started (and their
+        engine imported) once, with the runner; 0 = one in-process worker of ``threads``
+        threads. Analyses are Python and numba holding the interpreter lock, so only
+        processes keep more than one core busy.
     metrics : app.metrics.Metrics or None
     analyse : callable
         The per-loop task (:func:`analyse_loop`).
@@ -302,12 +313,13 @@ class JobRunner:
     """
 
     def __init__(self, store: Store, files: LoopFiles, *, scheduler: str | None, threads: int = 2,
-                 metrics: Any = None, analyse: Callable[[Any], dict] = analyse_loop,
+                 processes: int = 0, metrics: Any = None, analyse: Callable[[Any], dict] = analyse_loop,
                  poll_s: float = 0.25, max_samples: int = 100_000) -> None:
         self.store = store
         self.files = files
         self.scheduler = scheduler
         self.threads = threads
+        self.processes = processes
         self.metrics = metrics
         self.analyse = analyse
         self.poll_s = poll_s
@@ -321,6 +333,9 @@ class JobRunner:
         self._inflight: dict[Any, dict] = {}
         self._lost: dict[int, int] = {}
         self._gauged = 0.0
+        self._slots_at = -1e9
+        self._nslots = max(threads, processes, 1)
+        self._warmups: list[Any] = []
         self.connect_error: str | None = None
 
     # -- life cycle ---------------------------------------------------------------------------
@@ -331,7 +346,9 @@ class JobRunner:
             log.info("resuming %d loop analyses interrupted by a restart", n)
         self._thread = threading.Thread(target=self._run, name="loopscope-jobs", daemon=True)
         self._thread.start()
-        self._ready.wait(wait_s)
+        # Own worker processes take seconds to start on a busy machine: the server answers
+        # meanwhile (/readyz says 'starting'), and queued work waits for them.
+        self._ready.wait(0.0 if self.scheduler is None and self.processes > 0 else wait_s)
 
     def stop(self) -> None:
         self._stop.set()
@@ -344,6 +361,7 @@ class JobRunner:
             except Exception:  # noqa: BLE001 - shutting down
                 pass
         self._inflight.clear()
+        self._warmups.clear()
         try:
             if self.client is not None:
                 self.client.close(timeout=10)
@@ -361,6 +379,14 @@ class JobRunner:
 
         if self.scheduler:
             self.client = Client(self.scheduler, timeout="20s", set_as_default=False)
+        elif self.processes > 0:
+            self._cluster = LocalCluster(n_workers=self.processes, threads_per_worker=1, processes=True,
+                                         dashboard_address="127.0.0.1:0", silence_logs=logging.WARNING)
+            self.client = Client(self._cluster, set_as_default=False)
+            # import the engine on each worker now, not in the first upload's analyses (kept
+            # referenced so that the scheduler does not forget them before they ran)
+            self._warmups = [self.client.submit(_warm_worker, workers=[w], pure=False, key=f"warm-{w}")
+                             for w in self.client.scheduler_info()["workers"]]
         else:
             self._cluster = LocalCluster(n_workers=1, threads_per_worker=self.threads, processes=False,
                                          dashboard_address="127.0.0.1:0", silence_logs=logging.WARNING)
@@ -418,7 +444,7 @@ class JobRunner:
                 busy = True
                 del self._inflight[fut]
                 self._harvest(fut, item)
-        capacity = max(2 * self.threads, 4) - len(self._inflight)
+        capacity = max(2 * self._slots(), 4) - len(self._inflight)
         if capacity > 0:
             running_ids = [it["id"] for it in self._inflight.values()]
             for item in self.store.due_items(capacity, exclude=running_ids):
@@ -429,6 +455,16 @@ class JobRunner:
             for state, k in self.store.job_counts().items():
                 self.metrics.queue.labels(state).set(k)
         return busy
+
+    def _slots(self) -> int:
+        """Worker threads of the cluster (looked up every few seconds: workers come and go)."""
+        if time.monotonic() - self._slots_at > 5.0:
+            self._slots_at = time.monotonic()
+            try:
+                self._nslots = max(1, sum(self.client.nthreads().values()))
+            except Exception:  # noqa: BLE001 - scheduler trouble: keep the last count
+                pass
+        return self._nslots
 
     def _submit(self, item: dict) -> None:
         rec = self.store.get_loop(item["loop"])

@@ -181,6 +181,7 @@ def create_app(settings: Settings | None = None, *, analyse: Callable[[Any], dic
             await run_in_threadpool(store.revoke_label, "startup", token_digest(token)[0])
             app.state.startup_token = token
         runner = JobRunner(store, files, scheduler=settings.scheduler, threads=settings.workers_threads,
+                           processes=settings.worker_processes,
                            metrics=app.state.metrics, analyse=analyse, poll_s=settings.job_poll_s,
                            max_samples=settings.max_analysis_samples)
         app.state.store, app.state.files, app.state.tokens, app.state.runner = store, files, tokens, runner

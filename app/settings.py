@@ -79,6 +79,11 @@ class Settings:
         Load and analyse the bundled example loops at first start.
     workers_threads : int
         Threads of the in-process Dask worker (``LOOPSCOPE_THREADS``, default 2).
+    worker_processes : int
+        Without a scheduler: this many single-threaded Dask worker processes, started once
+        with the server (``LOOPSCOPE_WORKER_PROCESSES``; ``loopscope serve`` defaults to
+        one per core); 0 = one in-process worker of ``workers_threads`` threads (whose
+        analyses share one interpreter lock, so they use about one core).
     rolling_window_s : float
         Length in seconds of the latest window analysed after an append
         (``LOOPSCOPE_ROLLING_WINDOW_S``, default 6 h).
@@ -110,6 +115,7 @@ class Settings:
     port: int = 8000
     examples: bool = True
     workers_threads: int = 2
+    worker_processes: int = 0
     rolling_window_s: float = 6 * 3600.0
     rolling_debounce_s: float = 30.0
     max_parts: int = 64
@@ -137,6 +143,7 @@ class Settings:
             "port": _env_int("LOOPSCOPE_PORT", cls.port),
             "examples": _env_bool("LOOPSCOPE_EXAMPLES", True),
             "workers_threads": _env_int("LOOPSCOPE_THREADS", cls.workers_threads),
+            "worker_processes": _env_int("LOOPSCOPE_WORKER_PROCESSES", os.cpu_count() or 1),
             "rolling_window_s": _env_float("LOOPSCOPE_ROLLING_WINDOW_S", cls.rolling_window_s),
             "rolling_debounce_s": _env_float("LOOPSCOPE_ROLLING_DEBOUNCE_S", cls.rolling_debounce_s),
             "max_analysis_samples": _env_int("LOOPSCOPE_MAX_ANALYSIS_SAMPLES", cls.max_analysis_samples),
@@ -187,6 +194,8 @@ class Settings:
             raise SettingsError(f"--port must be 1..65535, got {self.port}")
         if self.workers_threads < 1:
             raise SettingsError(f"LOOPSCOPE_THREADS must be >= 1, got {self.workers_threads}")
+        if self.worker_processes < 0:
+            raise SettingsError(f"LOOPSCOPE_WORKER_PROCESSES must be >= 0, got {self.worker_processes}")
         if not self.rolling_window_s > 0:
             raise SettingsError(f"LOOPSCOPE_ROLLING_WINDOW_S must be > 0 s, got {self.rolling_window_s}")
         if self.rolling_debounce_s < 0:

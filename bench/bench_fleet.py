@@ -1,0 +1,151 @@
+"""Fleet throughput through the service (issue 19.3): a real ``loopscope serve`` fed as a historian would.
+
+``--loops`` loops of ``--samples`` samples at 1 s (default: a day, 86,400) are
+uploaded to ``POST /api/v1/datasets`` in batches of ``--batch`` files, one
+batch after another without waiting for analyses; the clock runs from the first
+upload to the last verdict. Printed beside it: the numpy floor
+(bench/numpy_floor.py) on the same files in the same run, and the time 1000
+loop-days would take at the measured rate (an extrapolation, said so).
+
+Targets: <= 0.3 s per loop-day (1000 loop-days in under 5 minutes on 2 cores),
+<= 6x the floor, every loop with a verdict.
+
+    .venv/bin/python bench/bench_fleet.py [--loops 60] [--batch 10] [--samples 86400]
+    .venv/bin/python bench/bench_fleet.py --scheduler tcp://127.0.0.1:8786   # a Dask cluster
+
+The load average is printed before and after (the machine is shared).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import secrets
+import shutil
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from bench.numpy_floor import floor_seconds  # noqa: E402
+from tests.serverproc import Server  # noqa: E402 - the one launcher of real server processes
+
+
+def load() -> str:
+    return "load average " + " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def write_loops(folder: pathlib.Path, k: int, n: int) -> list[pathlib.Path]:
+    """k wide CSVs (t, sp, pv, op) of n samples at 1 s: sticky, healthy and disturbed loops in turn."""
+    from engine.simulate import PI, Sinusoid, fopdt, simulate_loop
+    from engine.valves import Choudhury, Linear
+
+    folder.mkdir(parents=True, exist_ok=True)
+    out = []
+    for i in range(k):
+        kind = i % 3
+        valve = Choudhury(3.0 + i % 4, 1.0) if kind != 1 else Linear()
+        dist = (Sinusoid(1.0, 300.0 + 10 * i),) if kind == 2 else ()
+        s = simulate_loop(fopdt(1.0, 20.0 + i % 7, 5.0), PI(1.0, 20.0), valve, n, noise_var=0.02,
+                          disturbances=dist, rng=i)
+        p = folder / f"FLEET{i:04d}.csv"
+        np.savetxt(p, np.column_stack([np.arange(n, dtype=float), s.sp, s.pv, s.op]), delimiter=",",
+                   header="t,sp,pv,op", comments="", fmt=("%d", "%.5g", "%.5g", "%.5g"))
+        out.append(p)
+    return out
+
+
+def feed(url: str, token: str, files: list[pathlib.Path], batch: int, timeout_s: float) -> dict:
+    """Upload ``files`` in batches, then wait for every job; seconds to the last verdict and the counts."""
+    import httpx
+
+    headers = {"Authorization": f"Bearer {token}"}
+    t0 = time.perf_counter()
+    jobs: list[str] = []
+    with httpx.Client(base_url=url, headers=headers, timeout=600) as c:
+        for i in range(0, len(files), batch):
+            part = [("files", (p.name, p.read_bytes(), "text/csv")) for p in files[i:i + batch]]
+            r = c.post("/api/v1/datasets", files=part)
+            if r.status_code != 202:
+                raise SystemExit(f"upload of batch {i // batch} answered {r.status_code}: {r.text[:500]}")
+            jobs.append(r.json()["job_id"])
+        t_uploaded = time.perf_counter() - t0
+        pending = list(jobs)
+        states: dict[str, str] = {}
+        while pending and time.perf_counter() - t0 < timeout_s:
+            for j in list(pending):
+                s = c.get(f"/api/v1/jobs/{j}").json()["state"]
+                if s in ("done", "failed"):
+                    states[j] = s
+                    pending.remove(j)
+            if pending:
+                time.sleep(0.2)
+        t_done = time.perf_counter() - t0
+        rows = c.get("/api/v1/loops", params={"limit": 1000, "q": "FLEET"}).json()["loops"]
+    verdicts: dict[str, int] = {}
+    for r in rows:
+        verdicts[str(r["verdict"])] = verdicts.get(str(r["verdict"]), 0) + 1
+    return {"uploaded_s": t_uploaded, "total_s": t_done, "pending": len(pending), "verdicts": verdicts,
+            "jobs": {s: list(states.values()).count(s) for s in set(states.values())}}
+
+
+def print_figures(label: str, out: dict, n_loops: int, samples: int, floor_s: float) -> float:
+    days = n_loops * samples / 86400.0
+    per_day = out["total_s"] / days
+    fl = floor_s / days
+    print(f"{label}: {n_loops} loops x {samples} samples ({days:g} loop-days): uploads {out['uploaded_s']:.1f} s, "
+          f"last verdict at {out['total_s']:.1f} s", flush=True)
+    print(f"  {per_day:.3f} s per loop-day = {60 / per_day:.0f} loop-days per minute (target <= 0.3 s); "
+          f"numpy floor {fl:.3f} s per loop-day ({60 / fl:.0f} per minute); {per_day / fl:.1f}x the floor "
+          f"(target <= 6)")
+    print(f"  1000 loop-days at this rate (extrapolated): {1000 * per_day / 60:.1f} min (target < 5)")
+    print(f"  verdicts {out['verdicts']}, jobs {out['jobs']}, unfinished {out['pending']}")
+    return per_day
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--loops", type=int, default=60)
+    ap.add_argument("--batch", type=int, default=10)
+    ap.add_argument("--samples", type=int, default=86400)
+    ap.add_argument("--scheduler", help="a Dask scheduler address for the server (default: its own workers)")
+    ap.add_argument("--processes", type=int, nargs="*", default=[2, 0],
+                    help="LOOPSCOPE_WORKER_PROCESSES per run (0 = the in-process threaded worker), side by side")
+    ap.add_argument("--timeout", type=float, default=1800)
+    args = ap.parse_args(argv)
+    work = pathlib.Path(tempfile.mkdtemp(prefix="ls-fleet-"))
+    try:
+        files = write_loops(work / "in", args.loops, args.samples)
+        print(f"[{load()}] {os.cpu_count()} cores", flush=True)
+        floor_s = floor_seconds(files)
+        ok = True
+        for procs in args.processes:
+            token = "bench-" + secrets.token_urlsafe(24)
+            env = {"LOOPSCOPE_WORKER_PROCESSES": str(procs)}
+            if args.scheduler:
+                env["LOOPSCOPE_SCHEDULER"] = args.scheduler
+            srv = work / f"srv{procs}"
+            srv.mkdir()
+            server = Server(srv, f"sqlite:///{srv / 'loopscope.db'}", admin=token, env=env)
+            server.start(timeout=180)
+            try:
+                out = feed(server.url, token, files, args.batch, args.timeout)
+            finally:
+                server.stop()
+            floor_s = min(floor_s, floor_seconds(files))
+            label = (f"service, {procs} worker processes" if procs else "service, in-process threaded worker")
+            print_figures(label, out, args.loops, args.samples, floor_s)
+            print(f"[{load()}]", flush=True)
+            ok = ok and out["pending"] == 0 and "None" not in out["verdicts"]
+        return 0 if ok else 1
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
