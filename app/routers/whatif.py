@@ -126,6 +126,7 @@ async def post_whatif(loop: str, store: StoreDep, _who: Reader,
     if S is None or not np.isfinite(S) or S <= 0:
         raise HTTPException(409, detail=f"loop {loop!r} has no stiction estimate S > 0 yet "
                                         "(analyse it first; a loop without stiction has nothing to compensate)")
+    _check_settings(loop, req, float(rec.ts), float(S))  # a bad setting is the request's fault: 422 first
     stored = (report.get("compensation") or {}).get("loop_model")
     if not isinstance(stored, dict):
         raise HTTPException(409, detail=f"loop {loop!r}: its report stores no loop model (analysed before "
@@ -139,9 +140,19 @@ async def post_whatif(loop: str, store: StoreDep, _who: Reader,
         raise HTTPException(409, detail=f"loop {loop!r}: {exc}") from None
     try:
         out = await run_in_threadpool(_simulate, model, req)
+    except ValueError as exc:  # engine.errors.InputError: settings unusable at the model's sampling time
+        raise HTTPException(422, detail=f"what-if for loop {loop!r}: {exc}") from None
+    return WhatIfReply(loop=loop, **out)
+
+
+def _check_settings(loop: str, req: WhatIfRequest, ts: float, S: float) -> None:
+    """422 for compensator settings the engine refuses (before any model is looked at)."""
+    from engine.compensators import compensator_from_name
+
+    try:
+        compensator_from_name(req.compensator, ts=ts, S=S, **(req.settings or {}))
     except ValueError as exc:  # engine.errors.InputError: unusable settings
         raise HTTPException(422, detail=f"what-if for loop {loop!r}: {exc}") from None
     except OverflowError:  # an integer setting given as e.g. "1e400" (int(inf))
         raise HTTPException(422, detail=f"what-if for loop {loop!r}: a setting is beyond the range of numbers; "
                                         f"give finite values ({req.settings})"[:500]) from None
-    return WhatIfReply(loop=loop, **out)
