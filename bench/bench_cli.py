@@ -89,13 +89,14 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--files", type=int, default=24)
     ap.add_argument("--n", type=int, default=20000)
+    ap.add_argument("--no-cold", action="store_true", help="skip the cold run: use the numba cache in place")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="bench_cli_") as tmp:
         tmpd = pathlib.Path(tmp)
-        env = {**os.environ, "NUMBA_CACHE_DIR": str(tmpd / "numba")}
+        env = {**os.environ} if args.no_cold else {**os.environ, "NUMBA_CACHE_DIR": str(tmpd / "numba")}
         print(f"loopscope analyze {SMALL.name} (whole command, wall) [{load()}]")
         cold = wall([LOOPSCOPE, "analyze", str(SMALL), "--json"], env)
-        print(f"  cold (empty numba cache): {cold:.2f} s, CPU {CPU[-1]:.2f} s")
+        print(f"  {'first run' if args.no_cold else 'cold (empty numba cache)'}: {cold:.2f} s, CPU {CPU[-1]:.2f} s")
         warm = [wall([LOOPSCOPE, "analyze", str(SMALL), "--json"], env) for _ in range(args.repeats)]
         print(f"  warm: {stats(warm)}  (target < 1 s)")
         imp = [wall([sys.executable, "-c", "import engine.diagnose"], env) for _ in range(3)]
