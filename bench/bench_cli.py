@@ -108,11 +108,11 @@ def main() -> None:
         floor = floor_seconds(files)
         many2 = wall([LOOPSCOPE, "analyze", *map(str, files), "--json"], env)
         floor2 = floor_seconds(files)
-        best, fl, cpu = min(many, many2), min(floor, floor2), min(CPU[-2:])
+        best, fl = min(many, many2), min(floor, floor2)
         print(f"loopscope analyze {args.files} files x {args.n} samples, {os.cpu_count()} cores [{load()}]")
         print(f"  {best:.2f} s = {best / args.files:.3f} s per loop (target <= 0.25); "
-              f"numpy floor {fl / args.files * 1000:.1f} ms per loop; {best / fl:.1f}x the floor (target <= 10); "
-              f"CPU {cpu / args.files:.3f} s per loop")
+              f"numpy floor {fl / args.files * 1000:.1f} ms per loop; {best / fl:.1f}x the floor (target <= 10)")
+        # (no CPU figure here: the pool's workers are forkserver children, not counted in RUSAGE_CHILDREN)
 
 
 if __name__ == "__main__":
