@@ -213,6 +213,8 @@ def report_from_diagnosis(d: LoopDiagnosis) -> dict:
                         "final": _model(mc.final if mc is not None else None)},
         "reason": d.reason,
         "score": json_safe(d.score),
+        # the verdict flips when one threshold moves by 10 % (engine.diagnose.marginal)
+        "marginal": bool(d.marginal), "marginal_reasons": [str(r) for r in d.marginal_reasons],
         "evidence": [{"test": e.test, "value": json_safe(e.value), "threshold": json_safe(e.threshold),
                       "says": e.says, "weight": json_safe(e.weight), "agrees": bool(e.agrees),
                       "reason": e.reason} for e in d.evidence],

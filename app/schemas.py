@@ -136,6 +136,8 @@ class TriageRow(BaseModel):
     S: float | None = Field(examples=[3.2], description="stiction band, % of OP span")
     period: float | None = Field(examples=[87.0], description="oscillation period, s")
     warnings: list[str] = Field(default_factory=list)
+    marginal: bool = Field(False, description="the verdict flips when one threshold moves by 10 %")
+    marginal_reasons: list[str] = Field(default_factory=list)
     analysed_at: str | None = Field(examples=["2026-01-01T00:00:05.000Z"])
 
 

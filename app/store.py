@@ -155,6 +155,8 @@ analyses = Table(
     Column("J", Float, nullable=True),
     Column("period", Float, nullable=True),
     Column("warnings", Text, nullable=False, default="[]"),
+    # JSON list: why the verdict is marginal (report key marginal_reasons); "[]" or NULL: it is not
+    Column("marginal_reasons", Text, nullable=True),
     Column("t_start", Float, nullable=True),
     Column("t_end", Float, nullable=True),
     Column("n", Integer, nullable=True),
@@ -476,6 +478,7 @@ class Store:
                     S=_num(_get(report, "quantification", "S")), J=_num(_get(report, "quantification", "J")),
                     period=_num(_get(report, "oscillation", "period")),
                     warnings=to_json(_get(report, "data_quality", "warnings") or []),
+                    marginal_reasons=to_json(_get(report, "marginal_reasons") or []),
                     t_start=t_start, t_end=t_end, n=_get(report, "n"), elapsed_s=elapsed_s,
                     report=to_json(report)))
                 analysis_id = int(res.inserted_primary_key[0])
@@ -550,7 +553,8 @@ class Store:
         j = loops.outerjoin(latest, latest.c.loop == loops.c.name).outerjoin(
             analyses, analyses.c.id == latest.c.aid)
         cols = [loops.c.name.label("loop"), analyses.c.verdict, analyses.c.cause, analyses.c.S,
-                analyses.c.period, analyses.c.warnings, analyses.c.created_at.label("analysed_at")]
+                analyses.c.period, analyses.c.warnings, analyses.c.marginal_reasons,
+                analyses.c.created_at.label("analysed_at")]
         conds = []
         if verdict:
             conds.append(analyses.c.verdict == verdict)
@@ -584,6 +588,8 @@ class Store:
         for r in rows:
             d = dict(r._mapping)
             d["warnings"] = json.loads(d["warnings"]) if d["warnings"] else []
+            d["marginal_reasons"] = json.loads(d["marginal_reasons"]) if d["marginal_reasons"] else []
+            d["marginal"] = bool(d["marginal_reasons"])
             out.append(d)
         return out, total
 

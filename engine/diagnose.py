@@ -37,7 +37,7 @@ from engine.stickslip import StickSlipConfig, StickSlipResult, find_stickslip
 from engine.types import Loop
 from engine.yamashita import YamashitaResult, yamashita
 
-__all__ = ["DiagnoseConfig", "Decision", "Evidence", "LoopDiagnosis", "LoopState", "diagnose", "decide"]
+__all__ = ["DiagnoseConfig", "Decision", "Evidence", "LoopDiagnosis", "LoopState", "diagnose", "decide", "marginal"]
 
 VERDICTS = ("stiction", "no_stiction", "inconclusive")
 CAUSES = ("stiction", "external_disturbance", "tuning", "none", "unknown")
@@ -80,6 +80,8 @@ class LoopDiagnosis:
         "stickslip" (episodes' OP travel), "model_check", or "" (no S).
     failures : dict
         ``{part: reason}`` for every part that could not run.
+    marginal, marginal_reasons : bool, tuple of str
+        The verdict flips when one threshold moves by 10 % (:func:`marginal`), and which.
     warnings : tuple of str
         Data-quality warnings and notes for the report.
     """
@@ -104,6 +106,8 @@ class LoopDiagnosis:
     J: float = float("nan")
     S_source: str = ""
     failures: dict[str, str] = field(default_factory=dict)
+    marginal: bool = False
+    marginal_reasons: tuple[str, ...] = ()
     warnings: tuple[str, ...] = ()
 
 
@@ -321,6 +325,67 @@ def decide(evidence: tuple[Evidence, ...], config: DiagnoseConfig, state: LoopSt
     if state.oscillation_failure and verdict == "no_stiction":
         verdict, reason = "inconclusive", f"the oscillation test could not run ({state.oscillation_failure})"
     return Decision(verdict, score, reason)
+
+
+#: Thresholds only :func:`decide` reads.
+DECIDE_THRESHOLDS = ("stiction_score", "no_stiction_score", "min_stiction_tests", "witness_weight")
+#: Thresholds and weights the evidence builders read (:mod:`engine.evidence`): moving
+#: them needs the table rebuilt from the tests' results, not the tests re-run.
+BUILDER_THRESHOLDS = ("min_episodes", "min_coverage", "min_stuck_share", "max_saturation",
+                      "model_slip_min_gain", "model_slip_weight", "proportional_phase", "horch_odd_weight",
+                      "horch_even_weight", "bicoherence_weight", "linear_bicoherence_weight",
+                      "yamashita_mv_weight", "yamashita_pv_weight", "direct_weight", "ramp_samples",
+                      "ramp_travel", "follows_correlation")
+#: Relative move of a threshold within which a verdict counts as marginal (issue 15).
+MARGIN = 0.1
+
+
+def marginal(evidence: tuple[Evidence, ...], config: DiagnoseConfig, state: LoopState, *,
+             rebuild: Callable[[DiagnoseConfig], tuple[Evidence, ...]] | None = None,
+             margin: float = MARGIN) -> tuple[str, ...]:
+    """Which thresholds flip the verdict when moved by ``margin`` either way.
+
+    A verdict that a 10 % move of one threshold changes is not one the data
+    settle (issue 15's sensitivity rule). Three checks, each re-running
+    :func:`decide` only:
+
+    1. every threshold of :data:`DECIDE_THRESHOLDS` at ``(1 -+ margin)`` times
+       its value (counts rounded to whole steps), on the same evidence;
+    2. with ``rebuild`` (a config to the evidence table built from the tests'
+       stored results), every threshold and weight of :data:`BUILDER_THRESHOLDS`;
+    3. every row whose figure lies within ``margin`` of its own threshold
+       (``|value - threshold| <= margin |threshold|``): its vote replaced by
+       each other vote (a row does not say which vote lies across its
+       threshold, so this errs on the side of "marginal").
+
+    Thresholds of the tests themselves (the detectors' settings, the model
+    check's) are measured by ``bench/bench_sensitivity.py``, not here: moving
+    them re-runs the tests. Returns one sentence per threshold that flips the
+    verdict; empty where none does.
+    """
+    base = decide(evidence, config, state).verdict
+    reasons: list[str] = []
+    for name in DECIDE_THRESHOLDS + (BUILDER_THRESHOLDS if rebuild is not None else ()):
+        value = getattr(config, name)
+        for f in (1.0 - margin, 1.0 + margin):
+            # a count moves by whole steps: 10 % of 2 tests is no move
+            to = round(value * f) if isinstance(value, int) else value * f
+            moved = replace(config, **{name: to})
+            ev = evidence if rebuild is None or name in DECIDE_THRESHOLDS else rebuild(moved)
+            if to != value and decide(ev, moved, state).verdict != base:
+                reasons.append(f"the verdict flips if {name} moves by {margin:.0%} ({value:g} -> {to:g})")
+                break
+    for i, row in enumerate(evidence):
+        x, t = row.value, row.threshold
+        if not (np.isfinite(x) and np.isfinite(t) and t != 0 and abs(x - t) <= margin * abs(t)):
+            continue
+        for says in ("stiction", "no_stiction", "n/a"):
+            ev = evidence[:i] + (replace(row, says=says),) + evidence[i + 1:]
+            if says != row.says and decide(ev, config, state).verdict != base:
+                reasons.append(f"the verdict flips if {row.test} ({x:.3g}) crosses its threshold "
+                               f"{t:.3g}, {abs(x - t) / abs(t):.0%} away")
+                break
+    return tuple(reasons)
 
 
 def _cause(verdict: str, oscillating: bool, mc: ModelCheck | None, ctrl_phase: float,
@@ -570,6 +635,15 @@ def _valve_stuck(t: _Tests, op: np.ndarray, pv: np.ndarray, cfg: DiagnoseConfig,
     return row
 
 
+def _rebuilt(t: _Tests, loop: Loop, quality: QualityReport | None, mc: ModelCheck | None, op: np.ndarray,
+             pv: np.ndarray, cfg: DiagnoseConfig) -> tuple[Evidence, ...]:
+    """The evidence table rebuilt from the tests' results under another config
+    (for :func:`marginal`; the tests are not re-run)."""
+    ev = _evidence(t, loop.n, loop.loop_type == "level", quality, cfg)
+    slip = evi.model_slip_evidence(mc, ctrl_phase=t.ctrl_phase, cfg=cfg) if mc is not None else None
+    return tuple(ev + [x for x in (slip, _valve_stuck(t, op, pv, cfg, [])) if x is not None])
+
+
 def _unusable(loop: Loop, quality: QualityReport | None, op: np.ndarray, pv: np.ndarray, n_finite: int,
               cfg: DiagnoseConfig, failures: dict[str, str], warnings: list[str]) -> LoopDiagnosis:
     """Unusable data: "inconclusive" with the reason, or PV frozen while OP
@@ -672,7 +746,9 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None) -> LoopDiagnosis:
     slip = evi.model_slip_evidence(mc, ctrl_phase=t.ctrl_phase, cfg=cfg) if mc is not None else None
     ev += [x for x in (slip, _valve_stuck(t, op, pv, cfg, warnings)) if x is not None]
 
-    dec = decide(tuple(ev), cfg, LoopState(t.oscillating, t.pv_frozen, t.swing, failures.get("oscillation", "")))
+    state = LoopState(t.oscillating, t.pv_frozen, t.swing, failures.get("oscillation", ""))
+    dec = decide(tuple(ev), cfg, state)
+    margin = marginal(tuple(ev), cfg, state, rebuild=lambda c: _rebuilt(t, loop, quality, mc, op, pv, c))
     J, comp = _advice(loop, op, pv, dec.verdict == "stiction", S, hf, mc, t.pv_frozen, cfg, failures)
     return LoopDiagnosis(loop=loop, verdict=dec.verdict, cause=_cause(dec.verdict, t.oscillating, mc,
                                                                        t.ctrl_phase, cfg),
@@ -681,4 +757,5 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None) -> LoopDiagnosis:
                          bicoherence=t.bic, yamashita=t.yam, quantification=t.quant, discriminators=t.dres,
                          stickslip=t.ss, stickslip_mv=t.ss_mv, model_check=mc, compensation=comp,
                          S=S, J=J, S_source=S_source, failures=failures,
+                         marginal=bool(margin), marginal_reasons=margin,
                          warnings=tuple(dict.fromkeys(warnings)))

@@ -67,6 +67,10 @@ function renderSummary(r) {
   );
   // why the verdict is what it is, in the engine's words (e.g. what an inconclusive loop needs)
   document.getElementById("verdict-reason").textContent = r.reason ? `Why: ${r.reason}` : "";
+  // a verdict that one threshold's 10 % move flips (report keys marginal, marginal_reasons)
+  const marg = document.getElementById("verdict-marginal");
+  marg.hidden = !r.marginal;
+  marg.textContent = r.marginal ? `marginal: ${(r.marginal_reasons || []).join("; ")}` : "";
   const w = get(r, "data_quality.warnings") || [];
   document.getElementById("warnings").replaceChildren(...w.map((x) => el("li", {}, x)));
 }

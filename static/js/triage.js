@@ -58,7 +58,8 @@ function row(r) {
     "tr",
     { class: `sev-row sev-${sev}`, "data-loop": r.loop, "data-severity": sev },
     el("th", { scope: "row" }, el("span", { class: "swatch", style: `background:${SEVERITY_COLOR[sev]}`, "aria-hidden": "true" }), link),
-    el("td", {}, verdictBadge(r.verdict, sev)),
+    el("td", {}, verdictBadge(r.verdict, sev), r.marginal
+      ? el("span", { class: "marginal", title: `marginal: ${(r.marginal_reasons || []).join("; ")}` }, " marginal") : null),
     el("td", {}, word(r.cause)),
     el("td", { class: "num" }, fmt(r.S, 2)),
     el("td", { class: "num" }, fmt(r.period, 0)),
