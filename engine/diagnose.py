@@ -330,12 +330,14 @@ def decide(evidence: tuple[Evidence, ...], config: DiagnoseConfig, state: LoopSt
 #: Thresholds only :func:`decide` reads.
 DECIDE_THRESHOLDS = ("stiction_score", "no_stiction_score", "min_stiction_tests", "witness_weight")
 #: Thresholds and weights the evidence builders read (:mod:`engine.evidence`): moving
-#: them needs the table rebuilt from the tests' results, not the tests re-run.
+#: them needs the table rebuilt from the tests' results, not the tests re-run; and a
+#: level loop's stick-slip settings, whose detector is cheap enough to re-run.
 BUILDER_THRESHOLDS = ("min_episodes", "min_coverage", "min_stuck_share", "max_saturation",
                       "model_slip_min_gain", "model_slip_weight", "proportional_phase", "horch_odd_weight",
                       "horch_even_weight", "bicoherence_weight", "linear_bicoherence_weight",
                       "yamashita_mv_weight", "yamashita_pv_weight", "direct_weight", "ramp_samples",
-                      "ramp_travel", "follows_correlation")
+                      "ramp_travel", "follows_correlation", "level_jump_bands", "slope_windows_per_cycle",
+                      "no_period_slope_window")
 #: Relative move of a threshold within which a verdict counts as marginal (issue 15).
 MARGIN = 0.1
 
@@ -636,10 +638,17 @@ def _valve_stuck(t: _Tests, op: np.ndarray, pv: np.ndarray, cfg: DiagnoseConfig,
 
 
 def _rebuilt(t: _Tests, loop: Loop, quality: QualityReport | None, mc: ModelCheck | None, op: np.ndarray,
-             pv: np.ndarray, cfg: DiagnoseConfig) -> tuple[Evidence, ...]:
+             pv: np.ndarray, base: DiagnoseConfig, cfg: DiagnoseConfig) -> tuple[Evidence, ...]:
     """The evidence table rebuilt from the tests' results under another config
-    (for :func:`marginal`; the tests are not re-run)."""
-    ev = _evidence(t, loop.n, loop.loop_type == "level", quality, cfg)
+    (for :func:`marginal`; only a level loop's stick-slip detector is re-run, where
+    its settings moved)."""
+    integrating = loop.loop_type == "level"
+    level_ss = (cfg.level_jump_bands, cfg.slope_windows_per_cycle, cfg.no_period_slope_window)
+    if integrating and level_ss != (base.level_jump_bands, base.slope_windows_per_cycle,
+                                    base.no_period_slope_window):
+        cycle = t.period if np.isfinite(t.period) else t.swing
+        t = replace(t, ss=_stickslip(op, pv, t.oscillating, cycle, True, cfg, {}))
+    ev = _evidence(t, loop.n, integrating, quality, cfg)
     slip = evi.model_slip_evidence(mc, ctrl_phase=t.ctrl_phase, cfg=cfg) if mc is not None else None
     return tuple(ev + [x for x in (slip, _valve_stuck(t, op, pv, cfg, [])) if x is not None])
 
@@ -748,7 +757,7 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None) -> LoopDiagnosis:
 
     state = LoopState(t.oscillating, t.pv_frozen, t.swing, failures.get("oscillation", ""))
     dec = decide(tuple(ev), cfg, state)
-    margin = marginal(tuple(ev), cfg, state, rebuild=lambda c: _rebuilt(t, loop, quality, mc, op, pv, c))
+    margin = marginal(tuple(ev), cfg, state, rebuild=lambda c: _rebuilt(t, loop, quality, mc, op, pv, cfg, c))
     J, comp = _advice(loop, op, pv, dec.verdict == "stiction", S, hf, mc, t.pv_frozen, cfg, failures)
     return LoopDiagnosis(loop=loop, verdict=dec.verdict, cause=_cause(dec.verdict, t.oscillating, mc,
                                                                        t.ctrl_phase, cfg),
