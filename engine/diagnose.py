@@ -354,15 +354,16 @@ def marginal(evidence: tuple[Evidence, ...], config: DiagnoseConfig, state: Loop
     1. every threshold of :data:`DECIDE_THRESHOLDS` at ``(1 -+ margin)`` times
        its value (counts rounded to whole steps), on the same evidence;
     2. with ``rebuild`` (a config to the evidence table built from the tests'
-       stored results), every threshold and weight of :data:`BUILDER_THRESHOLDS`;
+       stored results), every threshold and weight of :data:`BUILDER_THRESHOLDS`
+       (a level loop's stick-slip detector is re-run where its settings move);
     3. every row whose figure lies within ``margin`` of its own threshold
        (``|value - threshold| <= margin |threshold|``): its vote replaced by
        each other vote (a row does not say which vote lies across its
        threshold, so this errs on the side of "marginal").
 
-    Thresholds of the tests themselves (the detectors' settings, the model
-    check's) are measured by ``bench/bench_sensitivity.py``, not here: moving
-    them re-runs the tests. Returns one sentence per threshold that flips the
+    The other tests' own settings (oscillation, bands, identification, the
+    model check) are measured by ``bench/bench_sensitivity.py``, not here:
+    moving them re-runs the costly tests. Returns one sentence per threshold that flips the
     verdict; empty where none does.
     """
     base = decide(evidence, config, state).verdict
