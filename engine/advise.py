@@ -11,17 +11,21 @@ very model the advice simulated, without identifying anything again.
 Public names
 ------------
 identify_controller -- least-squares PI tuning from op and the control error
+controller_from_tuning -- the PI of a tuning the user supplies (Kc, Ti, action)
+cycle_stats         -- var PV/OP, cycle amplitude and period on the simulated rows' basis
+reproduction        -- why a loop model does not reproduce the measured loop (None: it does)
 stability_check     -- thesis 5.6 mismatch analysis of the inverse-compensated loop
 advise              -- suggested settings and predicted effect (thesis Table 5.1 style)
 whatif              -- a stored loop model simulated without and with one compensator
 LoopModel           -- the simulated loop model (process, PI, S, J, noise, setpoint step)
-Prediction, KnockerTuning, StabilityCheck, CompensationAdvice, AdviceConfig, WhatIf -- results/config
+Prediction, CycleStats, KnockerTuning, StabilityCheck, CompensationAdvice, AdviceConfig, WhatIf -- results/config
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from dataclasses import replace as _replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -30,6 +34,7 @@ from engine import valves
 from engine.compensators import COMPENSATORS, AdaptiveInverse, BacklashInverse, Compensator, Knocker
 from engine.errors import InputError, InsufficientData
 from engine.identify import identify_hammerstein
+from engine.oscillation import detect_oscillation
 from engine.simulate import (
     PI,
     BatchSimulation,
@@ -43,12 +48,16 @@ from engine.types import Loop
 
 __all__ = [
     "identify_controller",
+    "controller_from_tuning",
+    "cycle_stats",
+    "reproduction",
     "stability_check",
     "advise",
     "whatif",
     "LoopModel",
     "StictionFit",
     "Prediction",
+    "CycleStats",
     "KnockerTuning",
     "StabilityCheck",
     "AdviceConfig",
@@ -136,6 +145,62 @@ def identify_controller(loop: Loop, *, op_lo: float = 0.0, op_hi: float = 100.0)
     return PI(float(kc), float(Ti), ts, op_lo=op_lo, op_hi=op_hi, bias=bias)
 
 
+def controller_from_tuning(loop: Loop, Kc: float, Ti: float | None, *, action: str = "reverse",
+                           op_lo: float = 0.0, op_hi: float = 100.0) -> PI:
+    """The PI of a tuning the user supplies, at the loop's sampling time and operating point.
+
+    Plant faceplates state a positive gain and the controller's action; the
+    engine's :class:`engine.simulate.PI` acts on the error e = sp - pv with a
+    signed gain. A reverse-acting controller (OP falls when PV rises, the
+    usual one for a process of positive gain) has Kc > 0 here, a direct-acting
+    one Kc < 0.
+
+    Parameters
+    ----------
+    loop : engine.types.Loop
+        For ts and the operating point (mean op).
+    Kc : float
+        Proportional gain > 0, % of OP per PV unit (the dimensionless
+        faceplate gain when PV is in % of its span).
+    Ti : float or None
+        Integral (reset) time, seconds; None or inf for a P-only controller.
+    action : str
+        'reverse' (Kc > 0) or 'direct' (Kc < 0).
+    op_lo, op_hi : float
+        Output limits, %.
+
+    Returns
+    -------
+    engine.simulate.PI
+
+    Raises
+    ------
+    InputError
+        Kc not > 0, Ti not > 0, or an unknown action (the message names it).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from engine.types import Loop
+    >>> lp = Loop(pv=np.zeros(600), op=np.full(600, 40.0), ts=2.0)
+    >>> controller_from_tuning(lp, 0.5, 30.0, action="direct").Kc
+    -0.5
+    """
+    name = getattr(loop, "name", "loop")
+    if action not in ("reverse", "direct"):
+        raise InputError(f"loop {name!r}: controller action must be 'reverse' or 'direct', got {action!r}")
+    if not (np.isfinite(Kc) and Kc > 0):
+        raise InputError(f"loop {name!r}: controller gain Kc must be a number > 0 (give the sign as the "
+                         f"action), got {Kc!r}")
+    ti = float("inf") if Ti is None else float(Ti)
+    if not ti > 0:
+        raise InputError(f"loop {name!r}: integral time Ti must be > 0 seconds (omit it for P only), got {Ti!r}")
+    op = np.asarray(loop.op, dtype=float)
+    bias = float(np.clip(np.nanmean(op), op_lo, op_hi)) if np.isfinite(op).any() else 0.5 * (op_lo + op_hi)
+    sign = 1.0 if action == "reverse" else -1.0
+    return PI(sign * float(Kc), ti, float(loop.ts), op_lo=op_lo, op_hi=op_hi, bias=bias)
+
+
 # --------------------------------------------------------------------------- results and config
 
 
@@ -162,6 +227,95 @@ class Prediction:
     def as_dict(self) -> dict[str, float]:
         """The report's keys {var_pv, var_op, var_mv, iae}."""
         return {"var_pv": self.var_pv, "var_op": self.var_op, "var_mv": self.var_mv, "iae": self.iae}
+
+
+@dataclass(frozen=True)
+class CycleStats:
+    """The loop's cycle on the basis of the simulated rows (measured or simulated alike).
+
+    Basis: the simulated scenarios hold the setpoint constant after start-up
+    and take variances about the window's mean, without detrending
+    (:func:`engine.simulate.simulate_batch`). So var PV here is the variance
+    of the control error e = sp - pv about its mean (PV's own variance at a
+    constant setpoint; a setpoint change the model does not have is left
+    out), var OP OP's about its mean, neither detrended, gaps (NaN) skipped.
+    The period and amplitudes are those of :func:`engine.oscillation.detect_oscillation`
+    (Thornhill et al. 2003: the ACF period of the linearly detrended series;
+    the amplitude sqrt(2) x RMS of the band around the cycle's fundamental).
+
+    Attributes
+    ----------
+    var_pv, var_op : float
+        Variances of the control error (PV at a constant setpoint) and of OP.
+    pv_amplitude, op_amplitude : float
+        Amplitude of the cycle's fundamental in PV (the error) and OP; NaN without a regular cycle.
+    period : float
+        Period of the cycle of the control error, seconds; NaN without a regular cycle.
+    """
+
+    var_pv: float
+    var_op: float
+    pv_amplitude: float
+    op_amplitude: float
+    period: float
+
+    def as_dict(self) -> dict[str, float | None]:
+        """The report's ``compensation.measured`` keys (NaN as None)."""
+        return {k: _json_float(getattr(self, k)) for k in
+                ("var_pv", "var_op", "pv_amplitude", "op_amplitude", "period")}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> CycleStats:
+        """The stats :meth:`as_dict` wrote (None as NaN).
+
+        Raises
+        ------
+        InputError
+            A key is missing or not a number.
+        """
+        if not isinstance(d, Mapping):
+            raise InputError(f"stored cycle statistics must be a mapping, got {type(d).__name__}")
+        return cls(**{k: _stored_float(d, k) for k in
+                      ("var_pv", "var_op", "pv_amplitude", "op_amplitude", "period")})
+
+
+def cycle_stats(error: np.ndarray, op: np.ndarray, ts: float) -> CycleStats:
+    """Var PV/OP, cycle amplitudes and period of one record (see :class:`CycleStats` for the basis).
+
+    Parameters
+    ----------
+    error : np.ndarray
+        Control error sp - pv (or pv about its mean without sp); NaN for gaps.
+    op : np.ndarray
+        Controller output, %.
+    ts : float
+        Sampling time, seconds.
+
+    Returns
+    -------
+    CycleStats
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> t = np.arange(3000.0)
+    >>> c = cycle_stats(np.sin(2 * np.pi * t / 60), 50 + 4 * np.sin(2 * np.pi * t / 60), 1.0)
+    >>> round(c.var_pv, 2), round(c.period), round(c.op_amplitude, 1)
+    (0.5, 60, 4.0)
+    """
+    e = np.asarray(error, dtype=float)
+    u = np.asarray(op, dtype=float)
+    nan = float("nan")
+    var_e = float(np.nanvar(e)) if np.isfinite(e).any() else nan
+    var_u = float(np.nanvar(u)) if np.isfinite(u).any() else nan
+    try:
+        oe = detect_oscillation(e, ts)
+        ou = detect_oscillation(u, ts)
+    except InputError:  # too short or too gappy for the cycle: its period is unknown
+        return CycleStats(var_e, var_u, nan, nan, nan)
+    period = oe.period if oe.detected else nan
+    return CycleStats(var_e, var_u, oe.amplitude if oe.detected else nan,
+                      ou.amplitude if ou.detected else nan, float(period))
 
 
 @dataclass(frozen=True)
@@ -250,6 +404,28 @@ class AdviceConfig:
         Measurement noise of the model (default: estimated from the PV).
     seed : int
         Noise seed of the prediction (common to every scenario).
+    var_factor : float
+        Predictions are given only where the simulated "none" row's var PV is
+        within this factor of the measured one (issue 18: a model off by more
+        than 2x in variance does not describe the loop it advises on).
+    amplitude_factor : float
+        ... and the cycle amplitude of PV within this factor: sqrt(2), the
+        variance factor carried to the amplitude (for one cycle shape the
+        amplitude scales with the standard deviation), so that the two tests
+        ask the same of the fundamental as of the whole signal.
+    period_factor : float
+        ... and the period within this factor. 1.5: Thornhill et al. (2003)
+        call a cycle regular when the spread of its period is below a third
+        of it (r > 1), so periods inside 1.5x of each other are within the
+        measured cycle's own spread plus the simulated one's; on the
+        development data (simulated sticky loops of tests/engine/test_advise.py,
+        the 14 ISDB loops of bench/bench_advice.py) every model whose variance
+        matched had its period within 1.3x, and the models off by more were
+        off in variance too.
+    max_saturation : float
+        ... and the simulated loop without compensation keeps OP inside its
+        limits for all but this share of the window (a windup is not the
+        measured loop's cycle).
     """
 
     n: int | None = None
@@ -264,6 +440,10 @@ class AdviceConfig:
     adaptive: AdaptiveInverse = AdaptiveInverse()
     noise_var: float | None = None
     seed: int = 0
+    var_factor: float = 2.0
+    amplitude_factor: float = float(np.sqrt(2.0))
+    period_factor: float = 1.5
+    max_saturation: float = 0.05
 
 
 def _json_float(x: float) -> float | None:
@@ -346,6 +526,16 @@ class LoopModel:
         """The valve model of ``valve_model`` with the model's S and J."""
         return valves.model_from_name(self.valve_model, self.S, self.J)
 
+    def with_controller(self, controller: PI) -> LoopModel:
+        """The same model with a supplied PI tuning (its ts the model's; its bias, when it is
+        the operating point of the same loop, kept; op limits the supplied ones)."""
+        if not isinstance(controller, PI):
+            raise InputError(f"controller must be an engine.simulate.PI, got {controller!r}")
+        c = controller
+        pi = PI(c.Kc, c.Ti, self.ts, c.Td, c.op_lo, c.op_hi,
+                float(np.clip(self.controller.bias, c.op_lo, c.op_hi)))
+        return _replace(self, controller=pi, controller_source="supplied")
+
     def to_dict(self) -> dict[str, Any]:
         """The model as JSON-safe plain values (NaN/inf as None; Ti None = no integral action)."""
         p, c = self.process, self.controller
@@ -415,9 +605,18 @@ class CompensationAdvice:
         {'S_low', 'S_high'} -> Prediction of the inverse built from S scaled by
         (1 - mismatch) and (1 + mismatch).
     stability : StabilityCheck
-    tuning : KnockerTuning
+    tuning : KnockerTuning or None
+        The knocker search (None when the prediction is withheld: the knocker
+        is then Hagglund's default, which needs no simulation).
     loop_model : LoopModel
         The loop model simulated (what a later :func:`whatif` simulates again).
+    measured : CycleStats
+        The measured loop on the simulated rows' basis.
+    simulated : CycleStats
+        The loop model's run without compensation, on the same basis.
+    withheld : str or None
+        Why no prediction is given (``predicted`` and ``sensitivity`` are then
+        empty), from :func:`reproduction`; None when the model reproduces the loop.
     warnings : tuple of str
     """
 
@@ -430,8 +629,11 @@ class CompensationAdvice:
     predicted: dict[str, Prediction]
     sensitivity: dict[str, Prediction]
     stability: StabilityCheck
-    tuning: KnockerTuning
+    tuning: KnockerTuning | None
     loop_model: LoopModel
+    measured: CycleStats
+    simulated: CycleStats
+    withheld: str | None = None
     warnings: tuple[str, ...] = ()
 
     @property
@@ -458,6 +660,10 @@ class CompensationAdvice:
             "knocker": {"a": float(kn.a), "tau": None if kn.tau is None else float(kn.tau),
                         "hk": None if kn.hk is None else float(kn.hk)},
             "predicted": {k: self.predicted[k].as_dict() for k in COMPENSATORS if k in self.predicted},
+            "measured": self.measured.as_dict(),
+            "simulated": self.simulated.as_dict(),
+            "withheld": self.withheld,
+            "controller_source": self.loop_model.controller_source,
             "loop_model": self.loop_model.to_dict(),
         }
 
@@ -580,8 +786,89 @@ def _prediction(res: BatchSimulation, i: int) -> Prediction:
                       frac_sat=float(res.frac_sat[i]))
 
 
+def _ratio_text(what: str, sim: float, meas: float, factor: float, unit: str = "") -> str | None:
+    """The failure sentence of one ratio test (None where sim is within ``factor`` of meas)."""
+    ratio = sim / meas if meas > 0 else float("inf")
+    if np.isfinite(ratio) and 1.0 / factor <= ratio <= factor:
+        return None
+    return (f"simulated {what} {sim:.3g}{unit} against the measured {meas:.3g}{unit} "
+            f"(ratio {ratio:.3g}, allowed {1 / factor:.2g} to {factor:.2g})")
+
+
+def reproduction(model: LoopModel, measured: CycleStats, simulated: CycleStats, *, saturation: float = 0.0,
+                 config: AdviceConfig | None = None) -> str | None:
+    """Why the loop model does not reproduce the measured loop; None where it does.
+
+    A prediction of what a compensator would do is only as good as the model
+    it is simulated on: the model without compensation must show the loop's
+    own cycle. The tests (tolerances of :class:`AdviceConfig`): a stable
+    closed loop with the model's tuning (controller and process gains of one
+    sign, every pole of the linear loop C(z) G(z) inside the unit circle),
+    OP not wound up at a limit, var PV within ``var_factor``, and, where
+    either record cycles, both cycling with the period within
+    ``period_factor`` and the PV amplitude within ``amplitude_factor``.
+
+    Parameters
+    ----------
+    model : LoopModel
+    measured, simulated : CycleStats
+        The measured loop and the model's run without compensation (:func:`cycle_stats`).
+    saturation : float
+        Share of the simulated window with OP at a limit.
+    config : AdviceConfig, optional
+
+    Returns
+    -------
+    str or None
+        One sentence: each failed test with its figures, then what to supply.
+    """
+    cfg = config or AdviceConfig()
+    why: list[str] = []
+    gain, kc = float(model.process.gain), float(model.controller.Kc)
+    if np.isfinite(gain) and gain * kc < 0:
+        why.append(f"its controller gain (Kc {kc:.3g}) and process gain ({gain:.3g}) have opposite signs, "
+                   "so its closed loop is unstable")
+    elif (radius := _radius(model.process, model.controller, 1.0)) >= 1.0:
+        why.append(f"its closed loop with this tuning is unstable (largest pole |z| = {radius:.3g})")
+    if saturation > cfg.max_saturation:
+        why.append(f"its OP sits at a limit {saturation:.0%} of the time")
+    if (t := _ratio_text("var PV", simulated.var_pv, measured.var_pv, cfg.var_factor)) is not None:
+        why.append(t)
+    mp, sp = measured.period, simulated.period
+    if np.isfinite(mp) and not np.isfinite(sp):
+        why.append(f"the measured loop cycles with a period of {mp:.3g} s, the model shows no regular cycle")
+    elif np.isfinite(sp) and not np.isfinite(mp):
+        why.append(f"the model cycles with a period of {sp:.3g} s, the measured loop shows no regular cycle")
+    elif np.isfinite(mp):
+        for t in (_ratio_text("period", sp, mp, cfg.period_factor, " s"),
+                  _ratio_text("PV cycle amplitude", simulated.pv_amplitude, measured.pv_amplitude,
+                              cfg.amplitude_factor)):
+            if t is not None:
+                why.append(t)
+    if not why:
+        return None
+    c = model.controller
+    if model.controller_source == "identified":
+        ti = "no integral action" if not np.isfinite(c.Ti) else f"Ti {c.Ti:.3g} s"
+        what = (f"supply the controller tuning (Kc, Ti and action) where the one identified from the data "
+                f"(Kc {c.Kc:.3g}, {ti}) is not the plant's")
+    else:
+        what = ("the supplied tuning is in the model, so the identified process or the stiction S, J do not "
+                "explain the cycle (an external load, or a process the model lacks)")
+    return "no prediction: the identified loop model does not reproduce the measured loop: " + \
+        "; ".join(why) + "; " + what
+
+
+def _run_stats(res: BatchSimulation, row: int, sp: np.ndarray, ts: float) -> CycleStats:
+    """:func:`cycle_stats` of one kept row after start-up, its variances the batch's own."""
+    pv, op, _, _ = res.series()
+    k = res.skip
+    c = cycle_stats(sp[k:] - pv[row, k:], op[row, k:], ts)
+    return _replace(c, var_pv=float(res.var_pv[row]), var_op=float(res.var_op[row]))
+
+
 def _loop_model(loop: Loop, fit: StictionFit | None, controller: PI | None, S: float | None,
-                J: float | None, cfg: AdviceConfig) -> LoopModel:
+                J: float | None, cfg: AdviceConfig, period: float = float("nan")) -> LoopModel:
     """The identified loop model that :func:`advise` simulates."""
     if cfg.objective not in ("iae", "var_pv", "var_op"):
         raise InputError(f"AdviceConfig.objective must be 'iae', 'var_pv' or 'var_op', got {cfg.objective!r}")
@@ -627,6 +914,9 @@ def _loop_model(loop: Loop, fit: StictionFit | None, controller: PI | None, S: f
     pv = np.asarray(loop.pv, dtype=float)
     noise_var = _noise_estimate(pv) if cfg.noise_var is None else float(cfg.noise_var)
     n = cfg.n or int(np.clip(40 * _dominant_samples(process), 3000, 20000))
+    if cfg.n is None and np.isfinite(period):
+        # room for 10 measured cycles after the start-up quarter, so the model's period can be read
+        n = int(np.clip(max(n, 10 * period / pts / 0.75), 3000, 20000))
     # start the loop with a setpoint step that needs the valve to travel S
     step_gain = abs(gain) if np.isfinite(gain) and gain != 0 else abs(float(np.sum(process.num))) * 10
     step = max(step_gain * S, 1e-6)
@@ -670,7 +960,11 @@ def advise(loop: Loop, fit: StictionFit | None, controller: PI | None = None, *,
     Returns
     -------
     CompensationAdvice
-        With the simulated :class:`LoopModel` (``loop_model``) for :func:`whatif`.
+        With the simulated :class:`LoopModel` (``loop_model``) for :func:`whatif`,
+        the measured loop and the model's own run (:class:`CycleStats`). Where
+        the model does not reproduce the measured loop (:func:`reproduction`)
+        nothing is predicted: ``withheld`` says why and what to supply,
+        ``predicted`` is empty and the knocker is Hagglund's default.
 
     Examples
     --------
@@ -684,15 +978,31 @@ def advise(loop: Loop, fit: StictionFit | None, controller: PI | None = None, *,
     5.0
     """
     cfg = config or AdviceConfig()
-    model = _loop_model(loop, fit, controller, S, J, cfg)
+    measured = cycle_stats(loop.error, loop.op, float(loop.ts))
+    model = _loop_model(loop, fit, controller, S, J, cfg, measured.period)
     S, J, pts, n = model.S, model.J, model.ts, model.n
     process, ctrl = model.process, model.controller
     warnings = list(model.warnings)
     skip = n // 4
-
-    # rows: the scenarios, then the knocker grid
     inverse = BacklashInverse.from_S(S)
     knock_default = Knocker(2.0, pts, 2 * pts)
+
+    # First the model alone: does it show the measured loop's cycle? (same noise as every row below)
+    sp = model.setpoint(n)
+    alone = simulate_batch(process, ctrl, model.valve(), n, compensators=[None], sp=sp,
+                           noise_var=model.noise_var, skip=skip, keep_series=True, rng=model.seed)
+    simulated = _run_stats(alone, 0, sp, pts)
+    withheld = reproduction(model, measured, simulated, saturation=float(alone.frac_sat[0]), config=cfg)
+    if withheld is not None:
+        # no simulated effect; the settings from S (inverse, Hagglund's knocker) need no model
+        stab = stability_check(process, ctrl, mismatch=cfg.mismatch, bounded=bool(alone.frac_sat[0] < 0.05))
+        return CompensationAdvice(
+            S=S, J=J, backlash_inverse=inverse, knocker=knock_default, knocker_default=knock_default,
+            adaptive_inverse=cfg.adaptive, predicted={}, sensitivity={}, stability=stab, tuning=None,
+            loop_model=model, measured=measured, simulated=simulated, withheld=withheld,
+            warnings=tuple(warnings))
+
+    # rows: the scenarios, then the knocker grid
     a_grid = np.unique(np.round(np.concatenate([np.asarray(cfg.knocker_a, float),
                                                 S * np.asarray(cfg.knocker_a_of_S, float)]), 3))
     grid = [(a, t, h) for a in a_grid for t in cfg.knocker_tau for h in cfg.knocker_hk if h > t]
@@ -703,7 +1013,7 @@ def advise(loop: Loop, fit: StictionFit | None, controller: PI | None = None, *,
     comps: list[Compensator | None] = [None, inverse, knock_default, cfg.adaptive,
                                        BacklashInverse.from_S(S * (1 - m)), BacklashInverse.from_S(S * (1 + m)),
                                        Knocker(ga, gt, gh)]
-    res = simulate_batch(process, ctrl, model.valve(), n, compensators=comps, sp=model.setpoint(n),
+    res = simulate_batch(process, ctrl, model.valve(), n, compensators=comps, sp=sp,
                          noise_var=model.noise_var, skip=skip, rng=model.seed)
     none, inv, kd, ad, low, high = (_prediction(res, i) for i in range(6))
     cost_all = {"iae": res.iae, "var_pv": res.var_pv, "var_op": res.var_op}[cfg.objective]
@@ -737,7 +1047,7 @@ def advise(loop: Loop, fit: StictionFit | None, controller: PI | None = None, *,
         predicted={"none": none, "backlash_inverse": inv, "knocker": kt, "adaptive_inverse": ad,
                    "knocker_default": kd},
         sensitivity={"S_low": low, "S_high": high}, stability=stab, tuning=tuning, loop_model=model,
-        warnings=tuple(warnings))
+        measured=measured, simulated=simulated, withheld=None, warnings=tuple(warnings))
 
 
 @dataclass(frozen=True)
@@ -756,6 +1066,11 @@ class WhatIf:
         {'none', 'with'} -> Prediction over the samples after start-up.
     S, J : float
         Stiction of the loop model.
+    simulated : CycleStats or None
+        The run without compensation on the measured loop's basis.
+    withheld : str or None
+        With the measured loop given: why this model does not reproduce it
+        (:func:`reproduction`), else None.
     warnings : tuple of str
     """
 
@@ -767,11 +1082,14 @@ class WhatIf:
     predicted: dict[str, Prediction]
     S: float
     J: float
+    simulated: CycleStats | None = None
+    withheld: str | None = None
     warnings: tuple[str, ...] = ()
 
 
 def whatif(model: LoopModel, compensator: Compensator | None, *, n: int | None = None,
-           seed: int | None = None) -> WhatIf:
+           seed: int | None = None, measured: CycleStats | None = None,
+           config: AdviceConfig | None = None) -> WhatIf:
     """Simulate a loop model without and with ``compensator`` (one kernel call).
 
     The model is the one :func:`advise` simulated (``CompensationAdvice.loop_model``,
@@ -787,6 +1105,12 @@ def whatif(model: LoopModel, compensator: Compensator | None, *, n: int | None =
         Samples to simulate (100..200000; default ``model.n``).
     seed : int, optional
         Noise seed (default ``model.seed``; both runs see the same noise).
+    measured : CycleStats, optional
+        The measured loop (the report's ``compensation.measured``): the reply
+        then says whether this model reproduces it (``withheld``), e.g. with a
+        supplied tuning (:meth:`LoopModel.with_controller`).
+    config : AdviceConfig, optional
+        The tolerances of that test.
 
     Returns
     -------
@@ -805,6 +1129,9 @@ def whatif(model: LoopModel, compensator: Compensator | None, *, n: int | None =
     runs = [SimulatedLoop(t=t, sp=sp, pv=pv[i], op=op[i], mv=mv[i],
                           u_valve=u[i] if i == 1 and compensator is not None else None,
                           ts=ts, noise_var=float(res.noise_var[i])) for i in range(2)]
+    simulated = _run_stats(res, 0, sp, ts)
+    withheld = None if measured is None else reproduction(model, measured, simulated,
+                                                          saturation=float(res.frac_sat[0]), config=config)
     return WhatIf(t=t, sp=sp, without=runs[0], with_=runs[1], compensator=compensator,
                   predicted={"none": _prediction(res, 0), "with": _prediction(res, 1)},
-                  S=model.S, J=model.J, warnings=model.warnings)
+                  S=model.S, J=model.J, simulated=simulated, withheld=withheld, warnings=model.warnings)

@@ -452,7 +452,7 @@ def _cause(verdict: str, oscillating: bool, mc: Any, ctrl_phase: float) -> str:
     return "unknown"
 
 
-def diagnose(loop: Loop, config: DiagnoseConfig | None = None) -> LoopDiagnosis:
+def diagnose(loop: Loop, config: DiagnoseConfig | None = None, *, controller: Any = None) -> LoopDiagnosis:
     """Diagnose one loop: verdict, cause, stiction size and everything behind them.
 
     Parameters
@@ -461,6 +461,10 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None) -> LoopDiagnosis:
         The loop record (:class:`engine.types.Loop`).
     config : DiagnoseConfig, optional
         Decision thresholds and which optional parts run.
+    controller : engine.simulate.PI, optional
+        The loop's PI tuning where the user supplied it
+        (:func:`engine.advise.controller_from_tuning`): the compensation
+        advice simulates it instead of the tuning identified from the data.
 
     Returns
     -------
@@ -789,7 +793,7 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None) -> LoopDiagnosis:
     comp = None
     if cfg.compensation and verdict == "stiction" and np.isfinite(S) and S > 0:
         comp = _run(failures, "compensation", advise, loop,
-                    getattr(fit, "fit", fit), S=S, J=J if np.isfinite(J) else None)
+                    getattr(fit, "fit", fit), controller, S=S, J=J if np.isfinite(J) else None)
 
     cause = _cause(verdict, oscillating, mc, ctrl_phase)
     if verdict == "inconclusive" and failures:

@@ -13,8 +13,11 @@ from hypothesis import strategies as st
 
 from engine.advise import (
     AdviceConfig,
+    CycleStats,
     LoopModel,
     advise,
+    controller_from_tuning,
+    cycle_stats,
     identify_controller,
     stability_check,
     whatif,
@@ -23,12 +26,14 @@ from engine.compensators import BacklashInverse, Knocker
 from engine.errors import InputError, InsufficientData
 from engine.simulate import (
     PI,
+    Sinusoid,
     fopdt,
     setpoint_sequence,
     simulate_batch,
     simulate_loop,
     thesis_process,
 )
+from engine.types import Loop
 from engine.valves import Kano, Linear
 
 THESIS_PI = PI(0.15, 1.0, 1.0)
@@ -213,3 +218,118 @@ def test_a_malformed_stored_loop_model_is_named():
         LoopModel.from_dict({**d, "controller": {**d["controller"], "Kc": "fast"}})
     with pytest.raises(InputError, match="n must be between"):
         whatif(LoopModel.from_dict(d), None, n=5)
+
+
+# ----------------------------------------------------------------------------- the measured loop (issue 18)
+
+
+def test_cycle_stats_of_a_known_cycle():
+    ts = 2.0
+    t = np.arange(4000.0)
+    e = 3.0 * np.sin(2 * np.pi * t / 80)
+    op = 50.0 + 5.0 * np.sin(2 * np.pi * t / 80 + 1.0)
+    c = cycle_stats(e, op, ts)
+    assert c.var_pv == pytest.approx(4.5, rel=1e-3) and c.var_op == pytest.approx(12.5, rel=1e-3)
+    assert c.period == pytest.approx(160.0, rel=0.02)  # 80 samples of 2 s
+    assert c.pv_amplitude == pytest.approx(3.0, rel=0.05) and c.op_amplitude == pytest.approx(5.0, rel=0.05)
+    # gaps are skipped; white noise has no cycle: no period, no amplitude
+    gappy = e.copy()
+    gappy[1000:1100] = np.nan
+    assert cycle_stats(gappy, op, ts).period == pytest.approx(160.0, rel=0.02)
+    noise = cycle_stats(np.random.default_rng(0).standard_normal(4000), op, ts)
+    assert np.isnan(noise.period) and np.isnan(noise.pv_amplitude)
+    back = CycleStats.from_dict(json.loads(json.dumps(noise.as_dict())))
+    assert np.isnan(back.period) and back.var_pv == noise.var_pv
+    with pytest.raises(InputError, match="'period'"):
+        CycleStats.from_dict({k: v for k, v in c.as_dict().items() if k != "period"})
+
+
+P_SLOW, PI_SLOW = fopdt(1.5, 20.0, 4.0), PI(0.3, 20.0, 1.0)
+
+
+def _slow_fit():
+    return SimpleNamespace(S=6.0, J=3.0, process=P_SLOW)
+
+
+def test_a_sticky_loop_with_a_known_pi_is_predicted_and_its_none_row_reproduces_it():
+    sim = simulate_loop(P_SLOW, PI_SLOW, Kano(6.0, 3.0), 4000, noise_var=0.01, rng=0)
+    adv = advise(sim.to_loop(), _slow_fit())
+    assert adv.withheld is None and adv.loop_model.controller_source == "identified"
+    # the measured loop on the simulated rows' basis: the control error about its mean
+    assert adv.measured.var_pv == pytest.approx(float(np.var(sim.sp - sim.pv)), rel=1e-9)
+    assert adv.measured.var_op == pytest.approx(float(np.var(sim.op)), rel=1e-9)
+    none = adv.predicted["none"]
+    assert 0.5 <= none.var_pv / adv.measured.var_pv <= 2.0
+    assert adv.simulated.var_pv == none.var_pv  # one number: the model's own run is the 'none' row
+    assert adv.measured.period == pytest.approx(adv.simulated.period, rel=0.5)
+    rep = adv.report_dict()
+    assert rep["withheld"] is None and set(rep["predicted"]) >= {"none", "backlash_inverse", "knocker"}
+    assert set(rep["measured"]) == {"var_pv", "var_op", "pv_amplitude", "op_amplitude", "period"}
+    assert rep["controller_source"] == "identified"
+
+
+def test_a_load_the_model_lacks_withholds_the_prediction():
+    # a sinusoidal load of 100 s on the plant: the loop model (process, PI, valve) has none
+    sim = simulate_loop(P_SLOW, PI_SLOW, Kano(6.0, 3.0), 4000, noise_var=0.01, rng=0,
+                        disturbances=[Sinusoid(5.0, 100.0)])
+    adv = advise(sim.to_loop(), _slow_fit(), PI_SLOW)
+    assert adv.withheld is not None and adv.predicted == {} and adv.sensitivity == {}
+    assert "var PV" in adv.withheld and "period" in adv.withheld and "external load" in adv.withheld
+    # the settings that follow from S alone are kept; the knocker is Hagglund's default
+    assert (adv.backlash_inverse.d_plus, adv.backlash_inverse.d_minus) == (3.0, -3.0)
+    assert adv.knocker == adv.knocker_default and adv.tuning is None
+    rep = adv.report_dict()
+    assert rep["predicted"] == {} and rep["withheld"] == adv.withheld
+    assert rep["measured"]["period"] == pytest.approx(100.0, rel=0.05)
+
+
+def test_a_process_gain_of_the_wrong_sign_withholds_the_prediction():
+    sim = simulate_loop(P_SLOW, PI_SLOW, Kano(6.0, 3.0), 4000, noise_var=0.01, rng=0)
+    wrong = SimpleNamespace(S=6.0, J=3.0, process=fopdt(-1.5, 20.0, 4.0))
+    adv = advise(sim.to_loop(), wrong)
+    assert adv.predicted == {} and "opposite signs" in adv.withheld
+    assert "supply the controller tuning" in adv.withheld
+
+
+def test_a_supplied_tuning_turns_a_withheld_loop_into_a_predicted_one():
+    # the tuning is hidden by a noisy recorded PV the controller never saw (another transmitter):
+    # the least-squares identification of the PI then fails (gain of the wrong sign)
+    sim = simulate_loop(P_SLOW, PI_SLOW, Kano(6.0, 3.0), 4000, noise_var=0.01, rng=0)
+    pv = sim.pv + np.random.default_rng(1).standard_normal(sim.pv.size)
+    loop = Loop(pv=pv, op=sim.op, sp=sim.sp, ts=1.0, name="hidden")
+    assert identify_controller(loop).Kc != pytest.approx(0.3, rel=0.5)
+    identified = advise(loop, _slow_fit())
+    assert identified.predicted == {} and "supply the controller tuning" in identified.withheld
+    supplied = controller_from_tuning(loop, 0.3, 20.0, action="reverse")
+    adv = advise(loop, _slow_fit(), supplied)
+    assert adv.withheld is None and adv.loop_model.controller_source == "supplied"
+    assert adv.controller.Kc == 0.3 and adv.controller.Ti == 20.0
+    assert 0.5 <= adv.predicted["none"].var_pv / adv.measured.var_pv <= 2.0
+    # the what-if of the withheld model says the same once given the tuning
+    model = identified.loop_model
+    assert whatif(model, None, measured=identified.measured).withheld is not None
+    w = whatif(model.with_controller(supplied), None, measured=identified.measured)
+    assert w.withheld is None and w.simulated is not None
+    assert model.with_controller(supplied).controller_source == "supplied"
+
+
+def test_controller_from_tuning_signs_and_refusals():
+    loop = Loop(pv=np.zeros(600), op=np.full(600, 30.0), ts=2.0, name="tic1")
+    rev = controller_from_tuning(loop, 0.5, 40.0)
+    assert (rev.Kc, rev.Ti, rev.ts, rev.bias) == (0.5, 40.0, 2.0, 30.0)
+    assert controller_from_tuning(loop, 0.5, None, action="direct").Kc == -0.5
+    assert controller_from_tuning(loop, 0.5, None).Ti == float("inf")
+    with pytest.raises(InputError, match="'tic1'.*Kc must be a number > 0"):
+        controller_from_tuning(loop, -0.5, 40.0)
+    with pytest.raises(InputError, match="Ti must be > 0"):
+        controller_from_tuning(loop, 0.5, 0.0)
+    with pytest.raises(InputError, match="action must be 'reverse' or 'direct'"):
+        controller_from_tuning(loop, 0.5, 40.0, action="inverse")
+
+
+def test_the_gate_follows_its_tolerances():
+    # the same loop and model: a var factor of 1.01 cannot be met by a noisy simulation, 100 can
+    sim = simulate_loop(P_SLOW, PI_SLOW, Kano(6.0, 3.0), 4000, noise_var=0.01, rng=0,
+                        disturbances=[Sinusoid(1.0, 100.0)])
+    tight = advise(sim.to_loop(), _slow_fit(), PI_SLOW, config=AdviceConfig(var_factor=1.01))
+    assert tight.withheld is not None and "allowed 0.99 to 1" in tight.withheld
