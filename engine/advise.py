@@ -186,19 +186,28 @@ def controller_from_tuning(loop: Loop, Kc: float, Ti: float | None, *, action: s
     >>> controller_from_tuning(lp, 0.5, 30.0, action="direct").Kc
     -0.5
     """
-    name = getattr(loop, "name", "loop")
-    if action not in ("reverse", "direct"):
-        raise InputError(f"loop {name!r}: controller action must be 'reverse' or 'direct', got {action!r}")
-    if not (np.isfinite(Kc) and Kc > 0):
-        raise InputError(f"loop {name!r}: controller gain Kc must be a number > 0 (give the sign as the "
-                         f"action), got {Kc!r}")
-    ti = float("inf") if Ti is None else float(Ti)
-    if not ti > 0:
-        raise InputError(f"loop {name!r}: integral time Ti must be > 0 seconds (omit it for P only), got {Ti!r}")
     op = np.asarray(loop.op, dtype=float)
     bias = float(np.clip(np.nanmean(op), op_lo, op_hi)) if np.isfinite(op).any() else 0.5 * (op_lo + op_hi)
+    return _tuned_pi(Kc, Ti, action, float(loop.ts), bias, op_lo, op_hi, getattr(loop, "name", "loop"))
+
+
+def _tuned_pi(Kc: float, Ti: float | None, action: str, ts: float, bias: float, op_lo: float, op_hi: float,
+              name: str) -> PI:
+    """The signed PI of a faceplate tuning (see :func:`controller_from_tuning`)."""
+    if action not in ("reverse", "direct"):
+        raise InputError(f"loop {name!r}: controller action must be 'reverse' or 'direct', got {action!r}")
+    try:
+        kc = float(Kc)
+        ti = float("inf") if Ti is None else float(Ti)
+    except (TypeError, ValueError):
+        raise InputError(f"loop {name!r}: Kc and Ti must be numbers, got {Kc!r}, {Ti!r}") from None
+    if not (np.isfinite(kc) and kc > 0):
+        raise InputError(f"loop {name!r}: controller gain Kc must be a number > 0 (give the sign as the "
+                         f"action), got {Kc!r}")
+    if not ti > 0:
+        raise InputError(f"loop {name!r}: integral time Ti must be > 0 seconds (omit it for P only), got {Ti!r}")
     sign = 1.0 if action == "reverse" else -1.0
-    return PI(sign * float(Kc), ti, float(loop.ts), op_lo=op_lo, op_hi=op_hi, bias=bias)
+    return PI(sign * kc, ti, ts, op_lo=op_lo, op_hi=op_hi, bias=bias)
 
 
 # --------------------------------------------------------------------------- results and config
@@ -535,6 +544,12 @@ class LoopModel:
         pi = PI(c.Kc, c.Ti, self.ts, c.Td, c.op_lo, c.op_hi,
                 float(np.clip(self.controller.bias, c.op_lo, c.op_hi)))
         return _replace(self, controller=pi, controller_source="supplied")
+
+    def with_tuning(self, Kc: float, Ti: float | None, action: str = "reverse") -> LoopModel:
+        """The same model with a faceplate tuning (:func:`controller_from_tuning`'s conventions),
+        at the model's operating point and output limits."""
+        c = self.controller
+        return self.with_controller(_tuned_pi(Kc, Ti, action, self.ts, c.bias, c.op_lo, c.op_hi, "loop model"))
 
     def to_dict(self) -> dict[str, Any]:
         """The model as JSON-safe plain values (NaN/inf as None; Ti None = no integral action)."""

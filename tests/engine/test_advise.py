@@ -311,6 +311,10 @@ def test_a_supplied_tuning_turns_a_withheld_loop_into_a_predicted_one():
     w = whatif(model.with_controller(supplied), None, measured=identified.measured)
     assert w.withheld is None and w.simulated is not None
     assert model.with_controller(supplied).controller_source == "supplied"
+    # the faceplate tuning on the stored model: the same PI at the model's operating point
+    assert model.with_tuning(0.3, 20.0).controller == model.with_controller(supplied).controller
+    with pytest.raises(InputError, match="Kc must be a number > 0"):
+        model.with_tuning(0.0, 20.0)
 
 
 def test_controller_from_tuning_signs_and_refusals():
