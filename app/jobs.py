@@ -57,11 +57,13 @@ class UnusableData(ValueError):
     """Nothing usable in what was sent (the message says why, per file); a 422."""
 
 
-def analyse_loop(loop: Any) -> dict:
+def analyse_loop(loop: Any, tuning: dict | None = None) -> dict:
     """Analyse one loop: ``engine.diagnose.diagnose`` then ``app.report.report_from_diagnosis``.
 
     Runs on a Dask worker. Errors are returned, not raised, so that Dask's retries are
-    spent only on lost workers, never on a loop whose data the engine rejects.
+    spent only on lost workers, never on a loop whose data the engine rejects. ``tuning``
+    is the loop's stored controller tuning ``{Kc, Ti, action}`` (``Store.get_tuning``), which
+    the compensation advice then simulates instead of the one identified from the data.
 
     Returns
     -------
@@ -73,7 +75,12 @@ def analyse_loop(loop: Any) -> dict:
 
     t = time.perf_counter()
     try:
-        report = _clean(report_from_diagnosis(diagnose(loop)))
+        controller = None
+        if tuning is not None:
+            from engine.advise import controller_from_tuning
+
+            controller = controller_from_tuning(loop, tuning["Kc"], tuning["Ti"], action=tuning["action"])
+        report = _clean(report_from_diagnosis(diagnose(loop, controller=controller)))
         return {"report": report, "error": None, "elapsed_s": time.perf_counter() - t}
     except Exception as e:  # noqa: BLE001 - one loop's failure is recorded, never fatal
         msg = str(e).strip() or type(e).__name__
@@ -430,13 +437,16 @@ class JobRunner:
                     note = (f"the loop has {rec.n} samples; the service analysed the latest {self.max_samples} "
                             "(LOOPSCOPE_MAX_ANALYSIS_SAMPLES); analyse the whole file with `loopscope analyze`")
             loop = self.files.loop(rec, window_s=window_s)
+            tuning = self.store.get_tuning(rec.name)
         except Exception as e:  # noqa: BLE001 - the loop's data cannot be read: it fails alone
             self.store.finish_item(item["id"], item["job_id"], item["loop"], item["kind"], report=None,
                                    error=f"{type(e).__name__}: {e}", elapsed_s=0.0)
             return
         self.store.start_item(item["id"], item["job_id"])
         try:
-            fut = self.client.submit(self.analyse, loop, pure=False, retries=2,
+            # a supplied tuning only where there is one (analyse hooks take the loop alone)
+            extra = {} if tuning is None else {"tuning": {k: tuning[k] for k in ("Kc", "Ti", "action")}}
+            fut = self.client.submit(self.analyse, loop, **extra, pure=False, retries=2,
                                      key=f"analyse-{item['id']}-{uuid.uuid4().hex[:8]}")
         except Exception:
             self.store.requeue_item(item["id"])

@@ -77,6 +77,22 @@ def _predicted(comp: Any) -> dict:
     return out
 
 
+def _measured(d: LoopDiagnosis, comp: Any) -> dict:
+    """``compensation.measured`` / ``.simulated`` (engine.advise.CycleStats: var PV of the control
+    error and var OP about their means, cycle amplitudes and period, the basis of the simulated rows),
+    ``.withheld`` (why nothing is predicted, or null) and the tuning's source."""
+    stats = {k: (json_safe(c.as_dict()) if (c := _g(comp, k)) is not None else None)
+             for k in ("measured", "simulated")}
+    withheld = _g(comp, "withheld")
+    if comp is None and "compensation" in d.failures:
+        withheld = f"no prediction: the compensation advice could not run ({d.failures['compensation']})"
+    if withheld and _g(_g(comp, "loop_model"), "controller_source") == "identified":
+        withheld += ("; with POST /api/v1/loops/{loop}/tuning {Kc, Ti, action} or the what-if panel's "
+                     "tuning field").replace("{loop}", str(d.loop.name))
+    source = _g(_g(comp, "loop_model"), "controller_source")
+    return {**stats, "withheld": withheld, "controller_source": source}
+
+
 def _finding(f: Any) -> dict:
     return {k: json_safe(_g(f, k)) for k in
             ("cause", "evidence", "extension", "nrmse_before", "nrmse_after", "gain")}
@@ -203,6 +219,7 @@ def report_from_diagnosis(d: LoopDiagnosis) -> dict:
                                  "d_minus": json_safe(_g(bl, "d_minus", -half if half is not None else None))},
             "knocker": {"a": json_safe(_g(kn, "a")), "tau": json_safe(_g(kn, "tau")), "hk": json_safe(_g(kn, "hk"))},
             "predicted": _predicted(comp),
+            **_measured(d, comp),
             # the loop model the prediction simulated, for the what-if route (engine.advise.LoopModel)
             "loop_model": json_safe(lm.to_dict()) if (lm := _g(comp, "loop_model")) is not None else None,
         },

@@ -162,6 +162,18 @@ analyses = Table(
     Column("report", Text, nullable=False),
 )
 
+# The controller tuning a user supplied for a loop (kc > 0, ti in s or NULL for P only, action
+# 'reverse' | 'direct'); kept across re-uploads of the loop's data (migration 0002).
+tunings = Table(
+    "tunings",
+    metadata,
+    Column("loop", String(200), primary_key=True),
+    Column("kc", Float, nullable=False),
+    Column("ti", Float, nullable=True),
+    Column("action", String(16), nullable=False),
+    Column("updated_at", Float, nullable=False),
+)
+
 #: Job and item states (CONTRACT section 5).
 JOB_STATES = ("queued", "running", "done", "failed")
 
@@ -416,6 +428,38 @@ class Store:
             job_id = new_id()
             self._insert_job(conn, job_id, "rolling", [name], t, t + debounce_s, window_s)
             return job_id
+
+    def set_tuning(self, name: str, kc: float, ti: float | None, action: str) -> tuple[float, str]:
+        """Store a loop's supplied controller tuning and queue its analysis with it, in ONE
+        transaction; returns (updated_at, job id)."""
+        t = now()
+        job_id = new_id()
+        with self.engine.begin() as conn:
+            values = {"kc": float(kc), "ti": None if ti is None else float(ti), "action": action, "updated_at": t}
+            if not conn.execute(update(tunings).where(tunings.c.loop == name).values(**values)).rowcount:
+                conn.execute(tunings.insert().values(loop=name, **values))
+            self._insert_job(conn, job_id, "tuning", [name], t, t, None)
+        return t, job_id
+
+    def get_tuning(self, name: str) -> dict | None:
+        """``{Kc, Ti, action, updated_at}`` of a loop's supplied tuning, or None."""
+        with self.engine.connect() as conn:
+            row = conn.execute(select(tunings).where(tunings.c.loop == name)).first()
+        if row is None:
+            return None
+        m = row._mapping
+        return {"Kc": m["kc"], "Ti": m["ti"], "action": m["action"], "updated_at": m["updated_at"]}
+
+    def delete_tuning(self, name: str) -> str | None:
+        """Forget a loop's supplied tuning and queue its analysis without it; the job id, or None
+        when there was none."""
+        t = now()
+        with self.engine.begin() as conn:
+            if not conn.execute(tunings.delete().where(tunings.c.loop == name)).rowcount:
+                return None
+            job_id = new_id()
+            self._insert_job(conn, job_id, "tuning", [name], t, t, None)
+        return job_id
 
     def dataset_ids(self) -> set[str]:
         with self.engine.connect() as conn:

@@ -105,7 +105,8 @@ def _fresh_pg(pg_schema_url: str) -> str:
 
     eng = sa.create_engine(pg_schema_url)
     with eng.begin() as conn:
-        for t in ("analyses", "job_items", "jobs", "loops", "datasets", "meta", "tokens", "alembic_version"):
+        for t in ("analyses", "job_items", "jobs", "loops", "datasets", "meta", "tokens", "tunings",
+                  "alembic_version"):
             conn.execute(sa.text(f'DROP TABLE IF EXISTS "{t}" CASCADE'))
     eng.dispose()
     return pg_schema_url

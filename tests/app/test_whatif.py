@@ -150,3 +150,115 @@ def test_whatif_repeats_the_real_reports_prediction(tmp_path: pathlib.Path, sqli
         body = r.json()
         assert body["n"] == model["n"] and (body["S"], body["J"]) == (model["S"], model["J"])
         assert body["predicted"]["none"] == comp["predicted"]["none"]
+
+
+# ----------------------------------------------------------------------------- the loop's tuning (issue 18)
+
+
+def _hidden_tuning_csv() -> bytes:
+    """A sticky slow loop run by PI(0.3, 20 s) whose recorded PV is much noisier than what the
+    controller saw (another transmitter): the PI identified from the record is wrong."""
+    from engine.simulate import PI, fopdt, simulate_loop
+    from engine.valves import Kano
+    from tests.app.conftest import _csv
+
+    sim = simulate_loop(fopdt(1.5, 20.0, 4.0), PI(0.3, 20.0, 1.0), Kano(6.0, 3.0), 4000, noise_var=0.01, rng=0)
+    pv = sim.pv + np.random.default_rng(1).standard_normal(sim.pv.size)
+    return _csv(sim.t, sim.sp + 50, pv + 50, sim.op)
+
+
+def advice_report(loop, tuning=None):  # noqa: ANN001, ANN201 - the analyse hook of create_app
+    """The real advice on the true process (the identification is tested elsewhere), with the
+    stored tuning when the runner passes one, as app.jobs.analyse_loop does."""
+    from engine.advise import advise, controller_from_tuning
+    from engine.simulate import fopdt
+
+    ctrl = None if tuning is None else controller_from_tuning(loop, tuning["Kc"], tuning["Ti"],
+                                                              action=tuning["action"])
+    adv = advise(loop, SimpleNamespace(S=6.0, J=3.0, process=fopdt(1.5, 20.0, 4.0)), ctrl)
+    rep = _report(loop)
+    rep["quantification"] = {"S_ellipse": 6.0, "S_cluster": 6.0, "S": 6.0, "J": 3.0}
+    rep["compensation"] = adv.report_dict()
+    return {"report": rep, "error": None, "elapsed_s": 0.0}
+
+
+def test_a_stored_tuning_is_used_by_the_next_analysis(tmp_path: pathlib.Path, sqlite_url: str) -> None:
+    from app.auth import TokenService
+
+    with app_client(tmp_path, sqlite_url, analyse=advice_report) as c:
+        _upload(c, "TC301.csv", _hidden_tuning_csv())
+        url = "/api/v1/loops/TC301/tuning"
+        first = c.get("/api/v1/loops/TC301/report").json()["compensation"]
+        assert first["controller_source"] == "identified" and first["predicted"] == {}
+        assert "supply the controller tuning" in first["withheld"]
+        assert c.get(url).json() == {"loop": "TC301", "tuning": None, "updated_at": None, "job_id": None}
+
+        # writing needs a token that may write; reading does not
+        ro = {"Authorization": f"Bearer {TokenService(c.app.state.store).create('read-only', 'test')}"}
+        assert c.post(url, json={"Kc": 0.3, "Ti": 20.0}, headers=ro).status_code == 403
+        assert c.delete(url, headers=ro).status_code == 403
+        assert c.post(url, json={"Kc": 0.3}, headers={"Authorization": ""}).status_code == 401
+        assert c.get(url, headers=ro).status_code == 200
+        for bad in ({"Kc": -0.3, "Ti": 20.0}, {"Kc": 0.3, "Ti": 0.0}, {"Kc": 0.3, "action": "inverse"},
+                    {"Ti": 20.0}, {"Kc": 0.3, "Td": 1.0}):
+            assert c.post(url, json=bad).status_code == 422, bad
+        assert c.post("/api/v1/loops/NOPE/tuning", json={"Kc": 0.3}).status_code == 404
+
+        r = c.post(url, json={"Kc": 0.3, "Ti": 20.0, "action": "reverse"})
+        assert r.status_code == 202, r.text
+        assert r.json()["tuning"] == {"Kc": 0.3, "Ti": 20.0, "action": "reverse"}
+        assert wait_job(c, r.json()["job_id"])["state"] == "done"
+        comp = c.get("/api/v1/loops/TC301/report").json()["compensation"]
+        assert comp["controller_source"] == "supplied" and comp["withheld"] is None
+        assert comp["loop_model"]["controller"]["Kc"] == 0.3 and comp["loop_model"]["controller"]["Ti"] == 20.0
+        assert 0.5 <= comp["predicted"]["none"]["var_pv"] / comp["measured"]["var_pv"] <= 2.0
+
+        # kept across a re-upload of the loop's data; forgotten on DELETE (analysed again without it)
+        _upload(c, "TC301.csv", _hidden_tuning_csv())
+        assert c.get("/api/v1/loops/TC301/report").json()["compensation"]["controller_source"] == "supplied"
+        gone = c.delete(url)
+        assert gone.status_code == 202 and wait_job(c, gone.json()["job_id"])["state"] == "done"
+        assert c.get(url).json()["tuning"] is None
+        assert c.get("/api/v1/loops/TC301/report").json()["compensation"]["controller_source"] == "identified"
+        assert c.delete(url).json()["job_id"] is None
+
+
+def test_whatif_with_a_tuning_says_whether_the_model_reproduces_the_loop(tmp_path: pathlib.Path,
+                                                                          sqlite_url: str) -> None:
+    with app_client(tmp_path, sqlite_url, analyse=advice_report) as c:
+        _upload(c, "TC302.csv", _hidden_tuning_csv())
+        url = "/api/v1/loops/TC302/whatif"
+        plain = c.post(url, json={"compensator": "none"})
+        assert plain.status_code == 200, plain.text
+        assert plain.json()["controller"]["source"] == "identified"
+        assert "does not reproduce the measured loop" in plain.json()["withheld"]
+        tuned = c.post(url, json={"compensator": "backlash_inverse", "tuning": {"Kc": 0.3, "Ti": 20.0}})
+        assert tuned.status_code == 200, tuned.text
+        body = tuned.json()
+        assert body["withheld"] is None
+        assert body["controller"] == {"Kc": 0.3, "Ti": 20.0, "source": "supplied"}
+        # trying a tuning stores nothing
+        assert c.get("/api/v1/loops/TC302/tuning").json()["tuning"] is None
+        bad = c.post(url, json={"compensator": "none", "tuning": {"Kc": 0.0}})
+        assert bad.status_code == 422
+
+
+def test_the_real_analysis_carries_the_measured_loop_and_uses_a_stored_tuning(tmp_path: pathlib.Path,
+                                                                              sqlite_url: str) -> None:
+    # app.jobs.analyse_loop: diagnose with the stored tuning, the report's compensation section
+    with app_client(tmp_path, sqlite_url) as c:
+        _upload(c, "FC206.csv", stiction_csv(3, n=3000, S=10.0, J=7.0))
+        comp = c.get("/api/v1/loops/FC206/report").json()["compensation"]
+        assert comp["controller_source"] == "identified"
+        m = comp["measured"]
+        assert set(m) == {"var_pv", "var_op", "pv_amplitude", "op_amplitude", "period"} and m["var_pv"] > 0
+        # predicted only with the measured variance reproduced, else withheld with the reason
+        if comp["withheld"] is None:
+            assert 0.5 <= comp["predicted"]["none"]["var_pv"] / m["var_pv"] <= 2.0
+        else:
+            assert comp["predicted"] == {}
+        r = c.post("/api/v1/loops/FC206/tuning", json={"Kc": 0.15, "Ti": 1.0})
+        assert r.status_code == 202 and wait_job(c, r.json()["job_id"])["state"] == "done"
+        comp = c.get("/api/v1/loops/FC206/report").json()["compensation"]
+        assert comp["controller_source"] == "supplied"
+        assert (comp["loop_model"]["controller"]["Kc"], comp["loop_model"]["controller"]["Ti"]) == (0.15, 1.0)
