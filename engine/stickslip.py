@@ -17,8 +17,10 @@ from dataclasses import dataclass, replace
 
 import numba
 import numpy as np
+from numpy.typing import ArrayLike
 
 from engine.errors import InputError, InsufficientData
+from engine.series import fill_gaps
 
 __all__ = ["StickSlipConfig", "Episode", "StickSlipResult", "find_stickslip"]
 
@@ -256,17 +258,14 @@ def _crests(ys: np.ndarray, s0: np.ndarray, e0: np.ndarray, cand: np.ndarray, si
     return out
 
 
-def _finite(name: str, x: object) -> np.ndarray:
+def _finite(name: str, x: ArrayLike) -> np.ndarray:
     a = np.asarray(x, dtype=float)
     if a.ndim != 1:
         raise InputError(f"{name} must be 1-D, got shape {a.shape}")
     ok = np.isfinite(a)
     if ok.sum() < 20:
         raise InsufficientData(f"{name} must have >= 20 finite samples, got {int(ok.sum())}")
-    if not ok.all():
-        idx = np.arange(a.size)
-        a = np.interp(idx, idx[ok], a[ok])
-    return a
+    return fill_gaps(a, name)
 
 
 def _step_noise(x: np.ndarray) -> float:

@@ -222,6 +222,12 @@ def test_a_stored_tuning_is_used_by_the_next_analysis(tmp_path: pathlib.Path, sq
         assert c.get("/api/v1/loops/TC301/report").json()["compensation"]["controller_source"] == "identified"
         assert c.delete(url).json()["job_id"] is None
 
+        # deleting the loop (DELETE /loops/{loop}, not shadowed by the tuning's route) forgets its tuning
+        assert wait_job(c, c.post(url, json={"Kc": 0.3, "Ti": 20.0}).json()["job_id"])["state"] == "done"
+        assert c.delete("/api/v1/loops/TC301").status_code == 204
+        _upload(c, "TC301.csv", _hidden_tuning_csv())
+        assert c.get(url).json()["tuning"] is None
+
 
 def test_whatif_with_a_tuning_says_whether_the_model_reproduces_the_loop(tmp_path: pathlib.Path,
                                                                           sqlite_url: str) -> None:

@@ -2,8 +2,10 @@
 
 The loops come from a closed-loop generator written here, per sample in plain
 Python (independent of the code under test): PI controller in velocity form,
-the project's one Choudhury valve (engine.valves, thesis section 3.4.2; its
-scalar step, so the band may drift), an installed characteristic, a process (FOPDT, the thesis's
+a Choudhury valve written here from the thesis's description (section 3.4.2,
+eq. 3.4; not engine.valves' kernel, the one the check fits; one sample at a
+time, so the band may drift), an installed characteristic, a
+process (FOPDT, the thesis's
 G(z) = (1.45z - 1)/(z^4 - 0.8z^3), or an integrator), a sinusoidal load,
 measurement noise, quantization and historian compression. No MV is given to
 the check. Expected answers are the hidden effects, never read from the code.
@@ -21,7 +23,6 @@ from hypothesis import strategies as st
 from engine.errors import InputError, InsufficientData
 from engine.model_check import CAUSES, ModelCheckConfig, check_model
 from engine.types import Loop
-from engine.valves import KERNEL_CHOUDHURY, Choudhury, valve_init, valve_step
 
 N = 4000
 
@@ -40,6 +41,69 @@ TUNINGS = {
     "fopdt_slow": [(0.5, 20.0)],
     "integrating": [(3.0, 80.0), (2.0, 60.0)],
 }
+
+
+class ChoudhuryValve:
+    """Choudhury et al. (2005) stiction model as the thesis describes it (3.4.2, eq. 3.4).
+
+    The input x is clipped to 0-100 %. Where the sign of its slope changes
+    (+1 <-> -1, or to or from 0) or stays 0, the valve holds; a moving valve
+    that meets one sticks and keeps the input it stuck at, ``x_ss``, "in memory
+    until the valve gets stuck again", with the direction it last moved. A
+    stuck valve slips when the cumulative change ``x - x_ss`` exceeds S against
+    that direction (it reverses) or J along it (it restarts); moving, it
+    follows ``y = x - sign(slope) (S - J) / 2``, its slope the slip's direction
+    from the slip on. Starts stuck at ``x0``.
+    """
+
+    def __init__(self, x0: float) -> None:
+        self.y = self.x_prev = self.x_ss = float(x0)
+        self.sign_prev = 0.0
+        self.stuck = True
+        self.d_last = 0.0
+
+    def step(self, x: float, S: float, J: float) -> float:
+        x = min(max(x, 0.0), 100.0)
+        sgn = float(np.sign(x - self.x_prev))
+        if sgn != self.sign_prev or sgn == 0.0:
+            if not self.stuck:
+                self.stuck, self.x_ss, self.d_last = True, self.x_prev, self.sign_prev
+        elif self.stuck:
+            dev = x - self.x_ss
+            reverses = self.d_last != 0.0 and dev * self.d_last < 0.0
+            if abs(dev) > (S if reverses else J):
+                # it slips the way the input pushed, and moves that way: an input
+                # slope against it at the next sample is a reversal (it sticks)
+                self.stuck, sgn = False, float(np.sign(dev))
+                self.y = min(max(x - sgn * (S - J) / 2.0, 0.0), 100.0)
+        else:
+            self.y = min(max(x - sgn * (S - J) / 2.0, 0.0), 100.0)
+        self.x_prev, self.sign_prev = x, sgn
+        return self.y
+
+
+def test_the_generators_valve_sticks_and_slips_as_the_thesis_says():
+    """Thesis Fig. 3.1 on ramps of 0.5 % per sample with pauses (S = 6, J = 2):
+    moving, the valve follows (S - J) / 2 = 2 behind the input; after a stop it
+    restarts the same way once the input has gone J past where it stuck, and
+    reverses once it has gone S back; each slip jumps J (plus the last step)."""
+    v = ChoudhuryValve(50.0)
+
+    def ramp(x0: float, dx: float, n: int) -> list[float]:
+        return [v.step(x0 + dx * k, 6.0, 2.0) for k in range(1, n + 1)]
+
+    first = ramp(50.0, 0.5, 10)                     # 50.5 .. 55 from rest at 50
+    assert first[:4] == [50.0] * 4                  # stuck while x - x_ss <= J
+    assert first[-1] == pytest.approx(55.0 - 2.0)   # moving: x - (S - J) / 2
+    assert ramp(55.0, 0.0, 3) == [53.0] * 3         # the input stops: stuck at x_ss = 55
+    again = ramp(55.0, 0.5, 6)                      # 55.5 .. 58: the same direction
+    assert again[:4] == [53.0] * 4                  # until x - x_ss > J (x = 57.5)
+    assert again[4] - 53.0 == pytest.approx(2.0 + 0.5)
+    ramp(58.0, 0.0, 2)                              # stuck again at 56, x_ss = 58
+    back = ramp(58.0, -0.5, 14)                     # 57.5 .. 51: a reversal
+    assert back[:12] == [56.0] * 12                 # needs x_ss - x > S (x = 51.5)
+    assert 56.0 - back[12] == pytest.approx(2.0 + 0.5)
+    assert back[13] == pytest.approx(51.0 + 2.0)    # moving down: x + (S - J) / 2
 
 
 def _char(mv: float, kind: str) -> float:
@@ -91,9 +155,7 @@ def closed_loop(n: int = N, *, process: str = "fopdt", tuning: int = 0, S: float
     u_hist = [0.0] * (delay + len(num) + 2)
     y_hist = [0.0] * len(den)
     op_prev, e_prev = op0, 0.0
-    p_valve = np.array([S, J], dtype=float)
-    s_valve = np.zeros(Choudhury.n_state)
-    valve_init(KERNEL_CHOUDHURY, p_valve, s_valve, op0)
+    valve = ChoudhuryValve(op0)
     ops, pvs, mvs = np.empty(m), np.empty(m), np.empty(m)
     noise_v = noise * rng.standard_normal(m)
     for k in range(m):
@@ -107,10 +169,9 @@ def closed_loop(n: int = N, *, process: str = "fopdt", tuning: int = 0, S: float
         e = sp[k] - pv
         op = min(max(op_prev + Kc * (e - e_prev) + Kc / Ti * e, 0.0), 100.0)
         op_prev, e_prev = op, e
-        # the project's one Choudhury valve (engine.valves, thesis 3.4.2), one
-        # sample at a time so its band can drift
-        p_valve[0] = S if S_end is None else S + (S_end - S) * max(k - warmup, 0) / (n - 1)
-        mv = valve_step(KERNEL_CHOUDHURY, p_valve, s_valve, op)
+        # the band drifts linearly from S to S_end over the record
+        S_k = S if S_end is None else S + (S_end - S) * max(k - warmup, 0) / (n - 1)
+        mv = valve.step(op, S_k, J)
         u_hist.append(_char(mv, characteristic) - _char(op0, characteristic))
         u_hist.pop(0)
         ops[k], pvs[k], mvs[k] = op, pv, mv
