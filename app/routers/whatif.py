@@ -204,7 +204,7 @@ def _stored(loop: str, got: dict | None, job_id: str | None = None) -> StoredTun
                         updated_at=iso(got["updated_at"]), job_id=job_id)
 
 
-@router.get("/loops/{loop}/tuning", response_model=StoredTuning, summary="The loop's supplied controller tuning",
+@router.get("/loops/{loop:path}/tuning", response_model=StoredTuning, summary="The loop's supplied controller tuning",
             responses={404: {"description": "no such loop"}})
 async def get_tuning(loop: str, store: StoreDep, _who: Reader) -> StoredTuning:
     """The tuning stored with the loop (``tuning: null`` when none was supplied: the analysis
@@ -213,7 +213,7 @@ async def get_tuning(loop: str, store: StoreDep, _who: Reader) -> StoredTuning:
     return _stored(loop, await run_in_threadpool(store.get_tuning, loop))
 
 
-@router.post("/loops/{loop}/tuning", response_model=StoredTuning, status_code=202,
+@router.post("/loops/{loop:path}/tuning", response_model=StoredTuning, status_code=202,
              summary="Store the loop's controller tuning and analyse the loop with it",
              responses={403: {"description": "read-only token"}, 404: {"description": "no such loop"},
                         422: {"description": "Kc not > 0, Ti not > 0, or an unknown action"}})
@@ -228,7 +228,7 @@ async def post_tuning(loop: str, request: Request, store: StoreDep, _who: Admin,
     return _stored(loop, await run_in_threadpool(store.get_tuning, loop), job_id)
 
 
-@router.delete("/loops/{loop}/tuning", response_model=StoredTuning, status_code=202,
+@router.delete("/loops/{loop:path}/tuning", response_model=StoredTuning, status_code=202,
                summary="Forget the loop's controller tuning (analyse it with the identified one)",
                responses={403: {"description": "read-only token"}, 404: {"description": "no such loop"}})
 async def delete_tuning(loop: str, request: Request, store: StoreDep, _who: Admin) -> StoredTuning:
