@@ -183,12 +183,86 @@ function renderCompensation(r) {
     ]),
   );
   const pr = c.predicted && typeof c.predicted === "object" ? c.predicted : null;
+  const m = c.measured && typeof c.measured === "object" ? c.measured : null;
+  const sim = c.simulated && typeof c.simulated === "object" ? c.simulated : null;
+  // The measured loop beside the model's own run: a prediction is given only where they agree.
+  const cycle = m
+    ? table(["", "var PV", "var OP", "PV amplitude", "period (s)"], [
+        ["measured", fmt(m.var_pv, 3), fmt(m.var_op, 3), fmt(m.pv_amplitude, 3), fmt(m.period, 0)],
+        ...(sim ? [["model, no compensation", fmt(sim.var_pv, 3), fmt(sim.var_op, 3), fmt(sim.pv_amplitude, 3), fmt(sim.period, 0)]] : []),
+      ])
+    : "";
   document.getElementById("comp-predicted").replaceChildren(
     el("h3", {}, "Predicted on the identified model"),
-    pr && Object.keys(pr).length
-      ? table(["compensator", "var PV", "var OP", "var MV", "IAE"], Object.entries(pr).map(([k, v]) => [word(k).replace(/_/g, " "), fmt(v && v.var_pv, 3), fmt(v && v.var_op, 3), fmt(v && v.var_mv, 3), fmt(v && v.iae, 1)]))
-      : el("p", { class: "na" }, "predictions not available"),
+    cycle,
+    c.withheld
+      ? el("p", { class: "warnings", id: "comp-withheld" }, c.withheld)
+      : pr && Object.keys(pr).length
+        ? table(["compensator", "var PV", "var OP", "var MV", "IAE"], Object.entries(pr).map(([k, v]) => [word(k).replace(/_/g, " "), fmt(v && v.var_pv, 3), fmt(v && v.var_op, 3), fmt(v && v.var_mv, 3), fmt(v && v.iae, 1)]))
+        : el("p", { class: "na" }, "predictions not available"),
+    c.controller_source ? el("p", { class: "small muted" }, `controller tuning: ${c.controller_source === "supplied" ? "supplied" : "identified from the data"}`) : "",
   );
+  if (canSim) loadTuning(c);
+}
+
+// --- the controller tuning: tried in the what-if, stored with the loop for its analysis ---
+async function loadTuning(c) {
+  const ctrl = get(c, "loop_model.controller") || {};
+  const note = document.getElementById("wi-tuning-note");
+  const kc = document.getElementById("wi-kc");
+  const ti = document.getElementById("wi-ti");
+  // The model's PI as placeholders: empty fields simulate the model as it is.
+  kc.placeholder = typeof ctrl.Kc === "number" ? fmt(Math.abs(ctrl.Kc), 3) : "model's";
+  ti.placeholder = typeof ctrl.Ti === "number" ? fmt(ctrl.Ti, 3) : "none";
+  if (typeof ctrl.Kc === "number") document.getElementById("wi-action").value = ctrl.Kc < 0 ? "direct" : "reverse";
+  try {
+    const st = await api(base + "/tuning");
+    const t = st && st.tuning;
+    if (t) {
+      kc.value = String(t.Kc);
+      ti.value = t.Ti == null ? "" : String(t.Ti);
+      document.getElementById("wi-action").value = t.action;
+    }
+    say(note, t ? "Stored tuning (the analysis uses it)." : "No tuning stored: the analysis identifies the PI from the data.");
+  } catch (err) {
+    say(note, `Could not read the stored tuning: ${err.message}`, "error");
+  }
+}
+
+/** {Kc, Ti, action} from the fields, null when Kc is empty; throws on a value the route refuses. */
+function tuningFromFields() {
+  const kc = document.getElementById("wi-kc").value.trim();
+  const ti = document.getElementById("wi-ti").value.trim();
+  if (kc === "") return null;
+  const Kc = Number(kc);
+  const Ti = ti === "" ? null : Number(ti);
+  if (!(Kc > 0)) throw new Error("Kc must be a number > 0 (the sign is the action)");
+  if (Ti !== null && !(Ti > 0)) throw new Error("Ti must be > 0 seconds, or empty for P only");
+  return { Kc, Ti, action: document.getElementById("wi-action").value };
+}
+
+async function storeTuning() {
+  const note = document.getElementById("wi-tuning-note");
+  let tuning;
+  try {
+    tuning = tuningFromFields();
+  } catch (err) {
+    return say(note, err.message, "error");
+  }
+  if (!tuning) return say(note, "Enter Kc (and Ti) to store a tuning.", "error");
+  try {
+    const res = await api(base + "/tuning", { method: "POST", json: tuning });
+    say(note, "Tuning stored; the loop is analysed again with it…");
+    const id = res && res.job_id;
+    for (let i = 0; id && i < 200; i++) {
+      await new Promise((ok) => setTimeout(ok, 1500));
+      const job = await api("/jobs/" + encodeURIComponent(id));
+      if (job.state === "done" || job.state === "failed") break;
+    }
+    await load();
+  } catch (err) {
+    say(note, err.status === 403 ? "Storing a tuning needs an admin token." : `Could not store the tuning: ${err.message}`, "error");
+  }
 }
 
 // Settings the what-if route takes per compensator, prefilled from the report's suggestion.
@@ -219,20 +293,33 @@ async function runWhatif() {
   for (const input of document.querySelectorAll("#wi-settings input[data-key]")) {
     if (input.value !== "" && Number.isFinite(Number(input.value))) settings[input.dataset.key] = Number(input.value);
   }
+  let tuning;
+  try {
+    tuning = tuningFromFields();
+  } catch (err) {
+    return say(msg, err.message, "error");
+  }
   btn.disabled = true;
   say(msg, "Simulating the identified loop without and with the compensator…");
   try {
-    const res = await api(base + "/whatif", { method: "POST", json: { compensator: comp, ...(Object.keys(settings).length ? { settings } : {}) } });
+    const res = await api(base + "/whatif", { method: "POST", json: { compensator: comp, ...(Object.keys(settings).length ? { settings } : {}), ...(tuning ? { tuning } : {}) } });
     await plot("wi-plot", P.whatifFigure(res), "the what-if route returned no series");
     const pr = res && res.predicted && typeof res.predicted === "object" ? res.predicted : {};
     const used = res && res.settings && typeof res.settings === "object" ? Object.entries(res.settings).filter(([, v]) => typeof v === "number" || typeof v === "string") : [];
     document.getElementById("wi-result").replaceChildren(
       Object.keys(pr).length ? table(["run", "var PV", "var OP", "var MV", "IAE"], Object.entries(pr).map(([k, v]) => [k === "with" ? `with ${word(comp).replace(/_/g, " ")}` : "without", fmt(v && v.var_pv, 3), fmt(v && v.var_op, 3), fmt(v && v.var_mv, 3), fmt(v && v.iae, 1)])) : "",
       used.length ? el("p", { class: "small muted" }, "settings used: " + used.map(([k, v]) => `${k} = ${typeof v === "number" ? fmt(v, 3) : v}`).join(", ")) : "",
+      res && res.controller ? el("p", { class: "small muted", id: "wi-controller" }, `PI simulated: Kc ${fmt(res.controller.Kc, 3)}, Ti ${res.controller.Ti == null ? "none" : fmt(res.controller.Ti, 3) + " s"} (${res.controller.source})`) : "",
+      res && res.withheld
+        ? el("p", { class: "warnings", id: "wi-withheld" }, res.withheld)
+        : tuning
+          ? el("p", { class: "small", id: "wi-withheld" }, "With this tuning the model reproduces the measured loop: store it so that the analysis predicts with it.")
+          : "",
       ...((res && res.warnings) || []).map((w) => el("p", { class: "warnings" }, w)),
     );
     say(msg, "");
   } catch (err) {
+    document.getElementById("wi-result").replaceChildren();
     na("wi-plot", "what-if not available");
     say(msg, err.status === 403 ? "What-if needs an admin token." : `What-if failed: ${err.message}`, "error");
   } finally {
@@ -385,6 +472,7 @@ initSession(() => {
     wired = true;
     document.getElementById("wi-run").addEventListener("click", runWhatif);
     document.getElementById("wi-comp").addEventListener("change", renderWhatifSettings);
+    document.getElementById("wi-store").addEventListener("click", storeTuning);
     for (const b of document.querySelectorAll("[data-zoom]")) b.addEventListener("click", () => zoomBy(b.dataset.zoom));
     document.getElementById("exp-json").addEventListener("click", () => {
       if (!report) return;

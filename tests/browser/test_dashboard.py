@@ -276,6 +276,23 @@ def _what_if(page, shot) -> None:
     names = [t["name"] for t in _plot_data(page, "wi-plot")]
     assert "PV without" in names and "PV with" in names, names
     shot(page.locator("#comp"), "what-if")
+    # the measured loop beside the model's own run, and either predictions or why they are withheld
+    comp = page.inner_text("#comp-predicted")
+    assert "measured" in comp and "model, no compensation" in comp, comp
+    # the what-if with the loop's true tuning (the thesis PI), then stored for the analysis
+    page.fill("#wi-kc", "0.15")
+    page.fill("#wi-ti", "1")
+    page.select_option("#wi-action", "reverse")
+    page.click("#wi-run")
+    page.wait_for_function("(document.getElementById('wi-controller') || {}).textContent?.includes('supplied')",
+                           timeout=120_000)
+    assert "Kc 0.15" in page.inner_text("#wi-controller"), page.inner_text("#wi-controller")
+    assert page.locator("#wi-withheld").count() == 1
+    shot(page.locator("#comp"), "what-if-tuning")
+    page.click("#wi-store")
+    page.wait_for_function("document.getElementById('comp-predicted').textContent.includes('tuning: supplied')",
+                           timeout=JOB_TIMEOUT_MS)
+    assert page.input_value("#wi-kc") == "0.15" and "Stored tuning" in page.inner_text("#wi-tuning-note")
 
 
 def test_html_export_opens_offline(browser, uploaded, shot):
@@ -316,6 +333,7 @@ def test_read_only_token_sees_no_write_controls(server, page, shot, uploaded):
         page.goto(f"{server.url}/loops/{STICKY}")
         page.wait_for_selector("body[data-ready='1']", timeout=60_000)
         assert page.locator("#role-msg").is_visible()
+        assert page.locator("#wi-store").is_hidden(), "a read-only token cannot store a tuning"
         shot(page, "read-only-loop")
 
 
