@@ -64,7 +64,10 @@ def _fuzz(operation, seen: dict[str, set[int]]) -> None:  # noqa: ANN001 - APIOp
         params = case.path_parameters or {}
         calls.append(1)
         # DELETE keeps its generated names: the real loop must outlive the run (the routes after it).
-        if "loop" in params and len(calls) % 2 and operation.method.upper() != "DELETE":
+        # So do the tuning's writes: each queues an analysis, whose Dask scheduler draws from the
+        # random module while Hypothesis draws the next case (it fails such a run as flaky).
+        queues = operation.path.endswith("/tuning") and operation.method.upper() != "GET"
+        if "loop" in params and len(calls) % 2 and operation.method.upper() != "DELETE" and not queues:
             params["loop"] = LOOP
         r = case.call_and_validate(headers=AUTH, checks=CHECKS)
         seen.setdefault(operation.label, set()).add(r.status_code)
