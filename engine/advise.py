@@ -428,11 +428,12 @@ class AdviceConfig:
         of it (r > 1), so periods inside 1.5x of each other are within the
         measured cycle's own spread plus the simulated one's. On the
         development data every model whose variance matched had its period
-        within 1.1x (ISDB CHEM23 0.99, PAP2 1.00 in bench/bench_advice.py;
-        the simulated sticky loops of tests/engine/test_advise.py 0.92-1.06),
-        and every model off by more than 1.5x in period was off in variance
-        too (CHEM12 1.84 with var ratio 0.22, PAP4 0.14 with 367, the
-        sinusoidal-load loops 2.4-5.9 with 0.09-0.42).
+        within 1.1x (ISDB CHEM1 0.97, CHEM23 1.10, PAP2 0.97 in
+        bench/bench_advice.py; the simulated sticky loops of
+        tests/engine/test_advise.py 0.92-1.06), and every model off by more
+        than 1.5x in period was off in variance too (CHEM10 4.0 with var
+        ratio 0.057, PAP4 0.14 with 342, the sinusoidal-load loops 2.4-5.9
+        with 0.09-0.42).
     max_saturation : float
         ... and the simulated loop without compensation keeps OP inside its
         limits for all but this share of the window (a windup is not the
