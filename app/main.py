@@ -247,8 +247,9 @@ def create_app(settings: Settings | None = None, *, analyse: Callable[[Any], dic
         return JSONResponse({"detail": f"I/O error on the server: {exc.strerror}"}, status_code=503,
                             headers={"Retry-After": "5"})
 
-    for r in (health.router, auth.router, datasets.router, loops.router, jobs.router,
-              whatif.router, exports.router):
+    # whatif before loops: its DELETE /loops/{loop}/tuning must match before loops' DELETE /loops/{loop:path}
+    for r in (health.router, auth.router, datasets.router, whatif.router, loops.router, jobs.router,
+              exports.router):
         app.include_router(r)
 
     plotly_js = _plotly_js()

@@ -62,17 +62,32 @@ def _down(a: np.ndarray | None, n: int = MAX_POINTS) -> list:
 
 
 def _compensation(d: LoopDiagnosis, half: float | None) -> dict:
-    """The contract's compensation section; without advice the inverse from S alone."""
+    """The contract's compensation section; without advice the inverse from S alone.
+
+    ``measured`` / ``simulated`` are engine.advise.CycleStats (var PV of the control error and
+    var OP about their means, cycle amplitudes and period: the basis of the simulated rows),
+    ``withheld`` why nothing is predicted (or null), ``controller_source`` the tuning's origin.
+    """
     comp = d.compensation
     if comp is None:
+        withheld = None
+        if "compensation" in d.failures:
+            withheld = f"no prediction: the compensation advice could not run ({d.failures['compensation']})"
         return {"backlash_inverse": {"d_plus": json_safe(half),
                                      "d_minus": json_safe(-half if half is not None else None)},
-                "knocker": {"a": None, "tau": None, "hk": None}, "predicted": {}, "loop_model": None}
+                "knocker": {"a": None, "tau": None, "hk": None}, "predicted": {}, "measured": None,
+                "simulated": None, "withheld": withheld, "controller_source": None, "loop_model": None}
     bl, kn = comp.backlash_inverse, comp.knocker
+    withheld = comp.withheld
+    if withheld and comp.loop_model.controller_source == "identified":
+        withheld += (f"; with POST /api/v1/loops/{d.loop.name}/tuning {{Kc, Ti, action}} or the what-if "
+                     "panel's tuning fields")
     return {"backlash_inverse": {"d_plus": json_safe(bl.d_plus), "d_minus": json_safe(bl.d_minus)},
             "knocker": {"a": json_safe(kn.a), "tau": json_safe(kn.tau), "hk": json_safe(kn.hk)},
             "predicted": {k: {f: json_safe(v) for f, v in comp.predicted[k].as_dict().items()}
                           for k in COMPENSATORS if k in comp.predicted},
+            "measured": json_safe(comp.measured.as_dict()), "simulated": json_safe(comp.simulated.as_dict()),
+            "withheld": withheld, "controller_source": comp.loop_model.controller_source,
             # the loop model the prediction simulated, for the what-if route (engine.advise.LoopModel)
             "loop_model": json_safe(comp.loop_model.to_dict()) if comp.loop_model is not None else None}
 

@@ -33,6 +33,7 @@ from engine.oscillation import OscillationResult, detect_oscillation
 from engine.quality import QualityReport, assess_quality
 from engine.quantify import QuantResult, quantify
 from engine.series import fill_gaps
+from engine.simulate import PI
 from engine.split import Split, make_split
 from engine.stickslip import StickSlipConfig, StickSlipResult, find_stickslip
 from engine.types import Loop
@@ -625,7 +626,7 @@ def _size(loop: Loop, op: np.ndarray, pv: np.ndarray, t: _Tests, ev: list[Eviden
 
 def _advice(loop: Loop, op: np.ndarray, pv: np.ndarray, sticky: bool, S: float, hf: HammersteinFit | None,
             mc: ModelCheck | None, pv_frozen: bool, cfg: DiagnoseConfig, split: Split,
-            failures: dict[str, str]) -> tuple[float, CompensationAdvice | None]:
+            failures: dict[str, str], controller: PI | None = None) -> tuple[float, CompensationAdvice | None]:
     """J and, for a sticky valve, the compensation advice. A sticky valve's
     slip jump J comes from the identification; its process model is also the
     one the advice simulates."""
@@ -642,7 +643,7 @@ def _advice(loop: Loop, op: np.ndarray, pv: np.ndarray, sticky: bool, S: float, 
         J, fit = float(hf.J), hf
     if not (cfg.compensation and np.isfinite(S) and S > 0):
         return J, None
-    return J, _run(failures, "compensation", advise, loop, fit, S=S, J=J if np.isfinite(J) else None)
+    return J, _run(failures, "compensation", advise, loop, fit, controller, S=S, J=J if np.isfinite(J) else None)
 
 
 def _valve_stuck(t: _Tests, op: np.ndarray, pv: np.ndarray, cfg: DiagnoseConfig,
@@ -716,7 +717,7 @@ def _agreement(ev: list[Evidence], verdict: str) -> tuple[Evidence, ...]:
 # --------------------------------------------------------------------------- the composition
 
 
-def diagnose(loop: Loop, config: DiagnoseConfig | None = None) -> LoopDiagnosis:
+def diagnose(loop: Loop, config: DiagnoseConfig | None = None, *, controller: PI | None = None) -> LoopDiagnosis:
     """Diagnose one loop: verdict, cause, stiction size and everything behind them.
 
     Parameters
@@ -725,6 +726,10 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None) -> LoopDiagnosis:
         The loop record (:class:`engine.types.Loop`).
     config : DiagnoseConfig, optional
         Decision thresholds and which optional parts run.
+    controller : engine.simulate.PI, optional
+        The loop's PI tuning where the user supplied it
+        (:func:`engine.advise.controller_from_tuning`): the compensation
+        advice simulates it instead of the tuning identified from the data.
 
     Returns
     -------
@@ -786,7 +791,8 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None) -> LoopDiagnosis:
     state = LoopState(t.oscillating, t.pv_frozen, t.swing, failures.get("oscillation", ""))
     dec = decide(tuple(ev), cfg, state)
     margin = marginal(tuple(ev), cfg, state, rebuild=lambda c: _rebuilt(t, loop, quality, mc, op, pv, cfg, c))
-    J, comp = _advice(loop, op, pv, dec.verdict == "stiction", S, hf, mc, t.pv_frozen, cfg, split, failures)
+    J, comp = _advice(loop, op, pv, dec.verdict == "stiction", S, hf, mc, t.pv_frozen, cfg, split, failures,
+                      controller)
     return LoopDiagnosis(loop=loop, verdict=dec.verdict, cause=_cause(dec.verdict, t.oscillating, mc,
                                                                        t.ctrl_phase, cfg),
                          reason=_with_failures(dec.reason, dec.verdict, failures), score=dec.score,
