@@ -544,7 +544,7 @@ class Store:
         return select(analyses.c.loop, func.max(analyses.c.id).label("aid")).group_by(analyses.c.loop).subquery()
 
     def triage(self, *, verdict: str | None, q: str | None, sort: str, limit: int,
-               offset: int) -> tuple[list[dict], int]:
+               offset: int, cause: str | None = None) -> tuple[list[dict], int]:
         """The triage list: every loop with its latest analysis (None fields when not analysed yet)."""
         latest = self._latest_ids()
         j = loops.outerjoin(latest, latest.c.loop == loops.c.name).outerjoin(
@@ -554,6 +554,8 @@ class Store:
         conds = []
         if verdict:
             conds.append(analyses.c.verdict == verdict)
+        if cause:
+            conds.append(analyses.c.cause == cause)
         if q:
             esc = q.replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_")
             # SQLite's lower() folds ASCII only: the exact text matches too ('Kessel Ä').

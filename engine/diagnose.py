@@ -40,7 +40,11 @@ from engine.yamashita import YamashitaResult, yamashita
 __all__ = ["DiagnoseConfig", "Decision", "Evidence", "LoopDiagnosis", "LoopState", "diagnose", "decide"]
 
 VERDICTS = ("stiction", "no_stiction", "inconclusive")
-CAUSES = ("stiction", "external_disturbance", "tuning", "none", "unknown")
+CAUSES = ("stiction", "external_disturbance", "tuning", "none", "unknown", "stuck_valve_or_dead_instrument")
+#: The cause where PV never moves while OP travels (CONTRACT section 3).
+STUCK_CAUSE = "stuck_valve_or_dead_instrument"
+#: Its finding, in words an engineer can act on.
+STUCK_FINDING = "stuck valve or dead transmitter: check the instrument, then stroke the valve"
 #: Parts whose failure an inconclusive verdict names.
 CORE_PARTS = ("oscillation", "bicoherence", "yamashita")
 
@@ -186,8 +190,9 @@ def _rule(evidence: tuple[Evidence, ...], cfg: DiagnoseConfig, state: LoopState,
     pro = [ev.test for ev in evidence if ev.says == "stiction" and ev.weight >= cfg.witness_weight]
     con = [ev.test for ev in evidence if ev.says == "no_stiction" and ev.weight > 0]
     if state.pv_frozen:
-        return "inconclusive", ("PV never moves while OP travels: a stuck valve or a dead "
-                                "instrument (check the transmitter, then stroke the valve)")
+        return "inconclusive", (f"{STUCK_FINDING} (PV never moves while OP travels: a stuck valve or a "
+                                "dead instrument; without the valve position the two look the same, "
+                                "so the verdict stays inconclusive)")
     direct = [t for t in pro if t in DIRECT_TESTS]
     if score >= cfg.stiction_score and (len(pro) >= cfg.min_stiction_tests or direct):
         return "stiction", f"{len(pro)} tests point to stiction ({', '.join(pro)}); score {score:+.1f}"
@@ -577,8 +582,9 @@ def _unusable(loop: Loop, quality: QualityReport | None, op: np.ndarray, pv: np.
     flags = sorted(quality.flags) if quality is not None else []
     ss = _run(failures, "stickslip", find_stickslip, op, pv) if n_finite >= cfg.min_frozen_samples else None
     frozen = bool(ss is not None and ss.pv_frozen)
-    verdict, cause = "inconclusive", "unknown"
-    reason = ("PV never moves while OP travels: a stuck valve or a dead instrument"
+    verdict, cause = "inconclusive", STUCK_CAUSE if frozen else "unknown"
+    reason = (f"{STUCK_FINDING} (PV never moves while OP travels: a stuck valve or a dead instrument; "
+              "without the valve position the two look the same, so the verdict stays inconclusive)"
               if frozen else f"data unusable for analysis ({', '.join(flags) or 'too few samples'})")
     if frozen and not any("stuck valve" in w for w in warnings):
         warnings.append(reason)
@@ -674,8 +680,8 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None) -> LoopDiagnosis:
 
     dec = decide(tuple(ev), cfg, LoopState(t.oscillating, t.pv_frozen, t.swing, failures.get("oscillation", "")))
     J, comp = _advice(loop, op, pv, dec.verdict == "stiction", S, hf, mc, t.pv_frozen, cfg, failures)
-    return LoopDiagnosis(loop=loop, verdict=dec.verdict, cause=_cause(dec.verdict, t.oscillating, mc,
-                                                                       t.ctrl_phase, cfg),
+    cause = STUCK_CAUSE if t.pv_frozen else _cause(dec.verdict, t.oscillating, mc, t.ctrl_phase, cfg)
+    return LoopDiagnosis(loop=loop, verdict=dec.verdict, cause=cause,
                          reason=_with_failures(dec.reason, dec.verdict, failures), score=dec.score,
                          evidence=_agreement(ev, dec.verdict), quality=quality, oscillation=t.osc,
                          bicoherence=t.bic, yamashita=t.yam, quantification=t.quant, discriminators=t.dres,

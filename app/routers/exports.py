@@ -22,7 +22,7 @@ from fastapi.responses import HTMLResponse, StreamingResponse
 from app import figures
 from app.auth import Reader
 from app.routers import API_PREFIX, ERRORS, FilesDep, StoreDep
-from app.routers.loops import Q_HELP, Q_PATTERN, Sort, downsample
+from app.routers.loops import Q_HELP, Q_PATTERN, Cause, Sort, downsample
 from app.schemas import Problem, iso
 
 router = APIRouter(prefix=API_PREFIX, tags=["exports"], responses=ERRORS)
@@ -95,6 +95,7 @@ async def triage_csv(
     sort: Annotated[Sort, Query(description="as GET /api/v1/loops")] = "severity",
     verdict: Annotated[Literal["stiction", "no_stiction", "inconclusive"] | None, Query()] = None,
     q: Annotated[str | None, Query(max_length=200, pattern=Q_PATTERN, description=Q_HELP)] = None,
+    cause: Annotated[Cause | None, Query(description="as GET /api/v1/loops")] = None,
 ) -> StreamingResponse:
     """Columns loop, verdict, cause, S, period, warnings (joined by "; "), analysed_at (ISO 8601 UTC).
     A text cell starting with =, +, -, @, tab or CR gets a leading ' so spreadsheets show it as text."""
@@ -105,7 +106,8 @@ async def triage_csv(
         w.writerow(CSV_COLUMNS)
         offset = 0
         while True:
-            page, total = store.triage(verdict=verdict, q=q, sort=sort, limit=CSV_PAGE, offset=offset)
+            page, total = store.triage(verdict=verdict, q=q, sort=sort, limit=CSV_PAGE, offset=offset,
+                                        cause=cause)
             for r in page:
                 w.writerow([csv_text(r["loop"]), csv_text(r["verdict"] or ""), csv_text(r["cause"] or ""),
                             "" if r["S"] is None else f"{r['S']:.6g}",

@@ -43,6 +43,8 @@ Q_HELP = "substring of the loop name (case-insensitive; no control characters)"
 
 Sort = Literal["severity", "loop", "-loop", "S", "-S", "period", "-period", "analysed_at", "-analysed_at",
                "verdict"]
+#: The report's causes (CONTRACT section 3).
+Cause = Literal["stiction", "external_disturbance", "tuning", "none", "unknown", "stuck_valve_or_dead_instrument"]
 
 _REPORT_EXAMPLE = {
     "loop": "CHEM1", "n": 1625, "ts": 1.0, "verdict": "stiction", "cause": "stiction",
@@ -62,14 +64,16 @@ async def list_loops(
     store: StoreDep, _who: Reader,
     sort: Annotated[Sort, Query(description="severity (stiction first, larger S first), or a column; '-' = descending")] = "severity",
     verdict: Annotated[Literal["stiction", "no_stiction", "inconclusive"] | None, Query()] = None,
+    cause: Annotated[Cause | None, Query(description="the report's cause, e.g. stuck_valve_or_dead_instrument")] = None,
     q: Annotated[str | None, Query(max_length=200, pattern=Q_PATTERN, description=Q_HELP)] = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
     offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0,
 ) -> TriageList:
     """Every loop with its latest analysis: ``{loops: [{loop, verdict, cause, S, period, warnings,
-    analysed_at}], total}``; loops not analysed yet have null fields."""
+    analysed_at}], total}``; loops not analysed yet have null fields. ``cause`` filters by the
+    report's cause (``stuck_valve_or_dead_instrument``: PV never moves while OP travels)."""
     rows, total = await run_in_threadpool(store.triage, verdict=verdict, q=q, sort=sort, limit=limit,
-                                          offset=offset)
+                                          offset=offset, cause=cause)
     return TriageList(loops=[TriageRow(**{**r, "analysed_at": iso(r["analysed_at"])}) for r in rows],
                       total=total)
 

@@ -53,6 +53,7 @@ export const WORDS = {
   tuning: "tuning",
   none: "none",
   unknown: "unknown",
+  stuck_valve_or_dead_instrument: "stuck valve or dead transmitter",
   slip_jump: "slip jump",
   integrating_process: "integrating process",
   valve_nonlinearity: "valve nonlinearity",

@@ -5,13 +5,15 @@ import { initUpload } from "./upload.js";
 
 // The server sorts; "-key" is descending. "severity" (the default) puts stiction first,
 // larger S first, then inconclusive, then the rest.
-const state = { sort: "severity", desc: false, verdict: "", q: "", limit: 50, offset: 0, total: 0 };
+const state = { sort: "severity", desc: false, verdict: "", cause: "", q: "", limit: 50, offset: 0, total: 0 };
 const VERDICTS = ["stiction", "inconclusive", "no_stiction"];
+const STUCK = "stuck_valve_or_dead_instrument";
 const PLOT_CONFIG = { displaylogo: false, responsive: true, modeBarButtonsToRemove: ["lasso2d", "select2d"] };
 
 function readUrlState() {
   const p = new URLSearchParams(window.location.search);
   if (p.has("verdict")) state.verdict = p.get("verdict");
+  if (p.has("cause")) state.cause = p.get("cause");
   if (p.has("q")) state.q = p.get("q");
   if (p.has("sort")) {
     const s = p.get("sort");
@@ -28,6 +30,7 @@ function readUrlState() {
 function writeUrlState() {
   const p = new URLSearchParams();
   if (state.verdict) p.set("verdict", state.verdict);
+  if (state.cause) p.set("cause", state.cause);
   if (state.q) p.set("q", state.q);
   if (state.sort !== "severity") p.set("sort", sortParam());
   if (state.offset) p.set("offset", state.offset);
@@ -40,10 +43,11 @@ function writeUrlState() {
 const TWO_WAY = new Set(["loop", "S", "period", "analysed_at"]);
 const sortParam = () => (state.desc && TWO_WAY.has(state.sort) ? "-" : "") + state.sort;
 
-function queryString({ limit = state.limit, offset = state.offset, verdict = state.verdict, q = state.q } = {}) {
+function queryString({ limit = state.limit, offset = state.offset, verdict = state.verdict, cause = state.cause, q = state.q } = {}) {
   const p = new URLSearchParams();
   p.set("sort", sortParam());
   if (verdict) p.set("verdict", verdict);
+  if (cause) p.set("cause", cause);
   if (q) p.set("q", q);
   p.set("limit", limit);
   p.set("offset", offset);
@@ -91,7 +95,7 @@ async function loadList() {
     state.total = Number.isFinite(res && res.total) ? res.total : loops.length;
     body.replaceChildren(...loops.map(row));
     if (!loops.length) {
-      body.append(el("tr", {}, el("td", { colspan: 7, class: "muted empty" }, state.q || state.verdict ? "No loop matches the filter." : "No loops yet: upload CSV files above.")));
+      body.append(el("tr", {}, el("td", { colspan: 7, class: "muted empty" }, state.q || state.verdict || state.cause ? "No loop matches the filter." : "No loops yet: upload CSV files above.")));
     }
     const first = loops.length ? state.offset + 1 : 0;
     document.getElementById("pg-info").textContent = `${first}–${state.offset + loops.length} of ${state.total}`;
@@ -111,8 +115,12 @@ async function loadFleet() {
   try {
     const q = state.q;
     const totals = await Promise.all(
-      ["", ...VERDICTS].map((v) => api("/loops?" + queryString({ limit: 1, offset: 0, verdict: v, q })).then((r) => (r && Number.isFinite(r.total) ? r.total : 0))),
+      ["", ...VERDICTS].map((v) => api("/loops?" + queryString({ limit: 1, offset: 0, verdict: v, cause: "", q })).then((r) => (r && Number.isFinite(r.total) ? r.total : 0))),
     );
+    // The stuck valves / dead transmitters are a finding to act on: counted on their filter option.
+    const stuck = await api("/loops?" + queryString({ limit: 1, offset: 0, verdict: "", cause: STUCK, q }));
+    const opt = document.querySelector(`#f-cause option[value="${STUCK}"]`);
+    if (opt) opt.textContent = `stuck valve or dead transmitter (${stuck && Number.isFinite(stuck.total) ? stuck.total : 0})`;
     const [all, ...per] = totals;
     const pending = Math.max(0, all - per.reduce((a, b) => a + b, 0));
     document.getElementById("fleet-total").textContent = `${all} loop${all === 1 ? "" : "s"}`;
@@ -193,9 +201,11 @@ function wire() {
   readUrlState();
   const qIn = document.getElementById("f-q");
   const vSel = document.getElementById("f-verdict");
+  const cSel = document.getElementById("f-cause");
   const lSel = document.getElementById("f-limit");
   qIn.value = state.q;
   vSel.value = state.verdict;
+  cSel.value = state.cause;
   if ([...lSel.options].some((o) => o.value === String(state.limit))) lSel.value = String(state.limit);
   let timer = null;
   qIn.addEventListener("input", () => {
@@ -208,6 +218,11 @@ function wire() {
   });
   vSel.addEventListener("change", () => {
     state.verdict = vSel.value;
+    state.offset = 0;
+    loadList();
+  });
+  cSel.addEventListener("change", () => {
+    state.cause = cSel.value;
     state.offset = 0;
     loadList();
   });

@@ -10,7 +10,7 @@ import pathlib
 
 import pytest
 
-from tests.app.conftest import ADMIN, app_client, noise_csv, stiction_csv, wait_job
+from tests.app.conftest import ADMIN, _csv, app_client, noise_csv, stiction_csv, wait_job
 
 REPORT_KEYS = ("loop", "n", "ts", "verdict", "cause", "data_quality", "oscillation", "nonlinearity",
                "yamashita", "quantification", "compensation", "model_check")
@@ -59,6 +59,32 @@ def test_upload_job_list_report_history_series(tmp_path: pathlib.Path, db_url: s
         assert len(c.get("/api/v1/loops", params={"limit": 1, "offset": 1, "sort": "loop"}).json()["loops"]) == 1
         assert c.get("/api/v1/loops", params={"sort": "nonsense"}).status_code == 422
         assert c.get("/api/v1/loops/NOPE/report").status_code == 404
+
+
+def _stuck_csv(seed: int = 0, n: int = 2000) -> bytes:
+    """A valve stuck for good, no MV: PV only noise below SP while the PI's integral winds OP up."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    pv = 50 + 0.4 * rng.standard_normal(n)
+    e = 51.0 - pv
+    op = np.clip(40.0 + np.cumsum(0.02 * e) + 0.15 * e, 0.0, 100.0)
+    return _csv(np.arange(n, dtype=float), np.full(n, 51.0), pv, op)
+
+
+def test_triage_filters_and_counts_stuck_valves(tmp_path: pathlib.Path, db_url: str) -> None:
+    with app_client(tmp_path, db_url) as c:
+        r = _upload(c, ("FC201.csv", _stuck_csv(3)), ("FC202.csv", noise_csv(4)))
+        assert wait_job(c, r.json()["job_id"])["state"] == "done"
+        stuck = c.get("/api/v1/loops", params={"cause": "stuck_valve_or_dead_instrument"}).json()
+        assert stuck["total"] == 1 and stuck["loops"][0]["loop"] == "FC201"
+        assert stuck["loops"][0]["verdict"] == "inconclusive"
+        assert c.get("/api/v1/loops", params={"cause": "none"}).json()["loops"][0]["loop"] == "FC202"
+        assert c.get("/api/v1/loops", params={"cause": "nonsense"}).status_code == 422
+        csv_rows = c.get("/api/v1/loops.csv", params={"cause": "stuck_valve_or_dead_instrument"}).text.splitlines()
+        assert len(csv_rows) == 2 and csv_rows[1].startswith("FC201,")
+        rep = c.get("/api/v1/loops/FC201/report").json()
+        assert rep["cause"] == "stuck_valve_or_dead_instrument" and "check the instrument" in rep["reason"]
 
 
 def test_append_csv_and_pi_webapi_requeue_rolling_analysis(tmp_path: pathlib.Path, db_url: str) -> None:

@@ -121,6 +121,16 @@ def test_pv_only_noise_while_op_ramps_is_not_called_healthy():
     assert diagnose(stuck_valve_loop(with_mv=True), FAST).verdict == "stiction"
 
 
+@pytest.mark.parametrize("with_mv", [False, True])
+def test_pv_frozen_is_its_own_cause(with_mv):
+    """PV never moves while OP travels: the cause is the finding to act on, whatever the verdict."""
+    d = diagnose(stuck_valve_loop(with_mv=with_mv, seed=3), FAST)
+    assert d.cause == "stuck_valve_or_dead_instrument" and d.cause in CAUSES
+    assert d.verdict == ("stiction" if with_mv else "inconclusive")
+    if not with_mv:
+        assert "check the instrument" in d.reason and "inconclusive" in d.reason
+
+
 def test_whole_pipeline_fills_size_model_check_and_advice():
     d = diagnose(sim_loop(thesis_process(), PI(0.15, 1.0), Choudhury(6.0, 4.0), 1500, noise_var=0.05,
                           with_mv=False))
