@@ -374,6 +374,7 @@ class _Tests:
     ctrl_phase: float
     ss: StickSlipResult | None
     ss_mv: StickSlipResult | None
+    linear: Discrimination | None = None
 
     @property
     def pv_frozen(self) -> bool:
@@ -469,7 +470,10 @@ def _run_tests(loop: Loop, pv: np.ndarray, op: np.ndarray, e: np.ndarray, mv: np
     cycle = period if np.isfinite(period) else swing
     ss = _stickslip(op, pv, oscillating, cycle, integrating, cfg, failures)
     ss_mv = _run(failures, "stickslip_mv", find_stickslip, op, mv) if mv is not None else None
-    return _Tests(osc, oscillating, period, swing, bic, yam, quant, dres, ctrl_phase, ss, ss_mv)
+    linear = (_run(failures, "linear_relation", disc.linear_relation, op, e,
+                   cycle if np.isfinite(cycle) else None, threshold=cfg.linear_relation_threshold)
+              if not (ss is not None and ss.pv_frozen) else None)
+    return _Tests(osc, oscillating, period, swing, bic, yam, quant, dres, ctrl_phase, ss, ss_mv, linear)
 
 
 def _evidence(t: _Tests, n: int, integrating: bool, quality: QualityReport | None,
@@ -490,6 +494,8 @@ def _evidence(t: _Tests, n: int, integrating: bool, quality: QualityReport | Non
         rows.append(evi.stickslip_evidence(t.ss, oscillating=t.oscillating, period=t.period, n=n,
                                            sine_pv=sine_pv, cfg=cfg))
         rows.append(evi.stickslip_ramp_evidence(t.ss, sine_pv=sine_pv, cfg=cfg))
+    if t.linear is not None:
+        rows.append(evi.linear_relation_evidence(t.linear, cfg))
     sat = quality.saturation_share if quality is not None else 0.0
     return evi.silence_saturated([r for r in rows if r is not None], sat, cfg)
 
@@ -677,6 +683,7 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None) -> LoopDiagnosis:
         S, S_source = float(mc.S), "model_check"
     slip = evi.model_slip_evidence(mc, ctrl_phase=t.ctrl_phase, cfg=cfg) if mc is not None else None
     ev += [x for x in (slip, _valve_stuck(t, op, pv, cfg, warnings)) if x is not None]
+    ev = evi.silence_linear(ev)
 
     dec = decide(tuple(ev), cfg, LoopState(t.oscillating, t.pv_frozen, t.swing, failures.get("oscillation", "")))
     J, comp = _advice(loop, op, pv, dec.verdict == "stiction", S, hf, mc, t.pv_frozen, cfg, failures)

@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from engine.errors import InputError, InsufficientData
-from engine.series import fill_gaps
+from engine.series import detrend, fill_gaps
 
 __all__ = [
     "Discrimination",
@@ -41,6 +41,7 @@ __all__ = [
     "op_curve_fit_index",
     "level_curve_fit_index",
     "level_kink_kurtosis",
+    "linear_relation",
     "half_cycles",
     "controller_phase",
 ]
@@ -816,3 +817,110 @@ def level_kink_kurtosis(
                                  "no_stiction": "sinusoidal curvature (a smooth swing, not ramps and kinks)",
                                  "n/a": "between a sinusoid (1.5) and kinks"}[says])
     return Discrimination(test, kurt, threshold, says, reason, int(round(y.size / period_samples * 2)))
+
+
+def linear_relation(
+    op: ArrayLike,
+    error: ArrayLike,
+    period_samples: float | None = None,
+    *,
+    threshold: float = 0.95,
+    power_share: float = 0.9,
+    min_cycles: float = 2.0,
+) -> Discrimination:
+    """OP and PV moving together as one linear relation: a witness against stiction.
+
+    Parameters
+    ----------
+    op, error : array_like
+        Controller output and control error ``sp - pv`` (gaps interpolated; at
+        a constant setpoint the error is PV turned upside down, and with
+        setpoint steps the controller's relation is to the error, not to PV).
+    period_samples : float, optional
+        The loop's cycle (regular oscillation or slow swing); sets the Welch
+        segment length (at least four cycles per segment, at least 256
+        samples, at least 8 segments where the record allows).
+    threshold : float
+        Both figures must reach it for "no_stiction".
+    min_cycles : float
+        Cycles the record must hold (else "n/a": over one long swing any two
+        signals that follow it draw a line).
+    power_share : float
+        The loop's frequencies: the bins holding this share of the error's
+        power (largest first).
+
+    Returns
+    -------
+    Discrimination
+        ``value`` is the smaller of the straight line's R^2 in the PV-OP plane
+        and the in-phase magnitude-squared coherence at the loop's
+        frequencies; "no_stiction" at ``threshold`` or above, else "n/a"
+        (never "stiction": an ellipse is what any PI loop draws).
+
+    Notes
+    -----
+    A sticky valve makes PV hold while OP travels through the band: the PV-OP
+    plane shows horizontal bands joined by steep flanks, and at the loop's
+    frequencies OP and PV are no longer one linear, zero-phase relation. Where
+    OP follows PV in phase all the time (proportional-only or averaging level
+    control, ``OP = bias - Kc (SP - PV)``: a straight line in the PV-OP plane)
+    no hold can be read from these two signals, so stick-slip counters and
+    shape tests are reading the controller, not the valve. The coherence is
+    the power-weighted mean over the loop's frequencies of
+    ``Re(P_xy)^2 / (P_xx P_yy)`` (the in-phase part of the magnitude-squared
+    coherence, Welch's estimate, ``scipy.signal.csd``): a PI controller's
+    integral action gives a 90 deg phase at slow cycles, an ellipse, which
+    the plain magnitude-squared coherence would not tell from a line (in
+    closed loop with a constant setpoint OP is a linear filter of PV, so its
+    magnitude-squared coherence is near 1 at every frequency).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> rng = np.random.default_rng(0)
+    >>> pv = np.cumsum(rng.normal(size=4000)) * 0.05
+    >>> linear_relation(50 - 2.0 * pv, -pv).says
+    'no_stiction'
+    """
+    from scipy.signal import csd, welch  # only this test needs scipy.signal here
+
+    x = _clean("op", op)
+    y = _clean("error", error)
+    if x.size != y.size:
+        raise InputError(f"op and error must have the same length, got {x.size} and {y.size}")
+    thr = (float(threshold), float("inf"))
+    # The loop's frequencies, not the measurement noise: a large gain passes
+    # PV's white noise into OP sample by sample, a line that says nothing of
+    # the valve, so both are smoothed over a tenth of the cycle first.
+    w = (int(max(4, round(period_samples / 10.0)))
+         if period_samples is not None and np.isfinite(period_samples) else 10)
+    x, y = _smooth(detrend(x), w)[w:-w], _smooth(detrend(y), w)[w:-w]
+    sx, sy = float(np.std(x)), float(np.std(y))
+    if not (sx > 0 and sy > 0):
+        return _na("linear_relation", thr, "OP or the control error does not move: no relation to read")
+    n = x.size
+    if period_samples is not None and np.isfinite(period_samples) and n < min_cycles * period_samples:
+        # one long swing makes any two signals that follow it a line
+        return _na("linear_relation", thr, f"the record holds under {min_cycles:g} cycles of "
+                   f"{period_samples:.0f} samples: too few to show OP following PV all the time")
+    r2 = float(np.corrcoef(x, y)[0, 1] ** 2)
+    cyc = 4.0 * period_samples if period_samples is not None and np.isfinite(period_samples) else 256.0
+    nperseg = int(min(max(256.0, cyc), max(64, n // 8)))
+    nperseg = min(nperseg, n)
+    _, pxy = csd(x, y, nperseg=nperseg)
+    _, pxx = welch(x, nperseg=nperseg)
+    _, pyy = welch(y, nperseg=nperseg)
+    order = np.argsort(pyy)[::-1]
+    keep = order[: int(np.searchsorted(np.cumsum(pyy[order]) / pyy.sum(), power_share)) + 1]
+    den = pxx[keep] * pyy[keep]
+    ok = den > 0
+    coh = np.where(ok, np.real(pxy[keep]) ** 2 / np.where(ok, den, 1.0), 0.0)
+    msc = float(np.sum(coh * pyy[keep]) / np.sum(pyy[keep]))
+    value = min(r2, msc)
+    says = "no_stiction" if value >= threshold else "n/a"
+    why = (f"PV-OP a straight line (R^2 {r2:.2f}) and in phase at the loop's frequencies "
+           f"(coherence {msc:.2f}): OP follows PV as one linear relation, so no hold of PV while OP "
+           "travels can be read here (proportional-only or averaging control)"
+           if says == "no_stiction" else
+           f"PV-OP not one in-phase linear relation (line R^2 {r2:.2f}, in-phase coherence {msc:.2f})")
+    return Discrimination("linear_relation", value, thr, says, why, int(n // nperseg))

@@ -12,6 +12,8 @@ stickslip_evidence      -- stuck-then-slip episodes on PV (or a level loop's dPV
 stickslip_ramp_evidence -- one long clean OP ramp with PV frozen, then a jump
 model_slip_evidence     -- the model check's slip-jump finding
 valve_stuck_evidence    -- the measured position never moves while OP travels
+linear_relation_evidence -- OP and the error one in-phase linear relation: a witness against
+silence_linear          -- the readings that need PV to hold while OP travels n/a there
 silence_saturated       -- shape tests' stiction votes n/a where OP sits at a limit
 
 Each builder reads one test's result and says "stiction", "no_stiction" or
@@ -33,11 +35,14 @@ from engine.yamashita import YamashitaResult
 
 __all__ = [
     "DIRECT_TESTS",
+    "HOLD_TESTS",
     "SHAPE_TESTS",
     "DiagnoseConfig",
     "Evidence",
     "bicoherence_evidence",
     "horch_evidence",
+    "linear_relation_evidence",
+    "silence_linear",
     "model_slip_evidence",
     "shape_evidence",
     "silence_saturated",
@@ -54,6 +59,10 @@ DIRECT_TESTS = ("stickslip_mv", "stickslip_ramp")
 #: Tests that read stiction off the cycle's shape (nonlinearity, asymmetry,
 #: triangle/relay fits, the OP-PV phase): any other relay in the loop, such as
 #: OP clipped at its limits, makes the same shape.
+#: Readings that need PV to hold while OP travels: where OP follows the error
+#: as one in-phase linear relation (proportional-only or averaging control)
+#: no such hold can occur, so these read the controller, not the valve.
+HOLD_TESTS = ("stickslip", "stickslip_ramp", "model_slip_jump", "yamashita")
 SHAPE_TESTS = ("bicoherence", "area_ratio", "curve_fit_index", "op_curve_fit", "horch_xcorr",
                "level_curve_fit", "level_kink_kurtosis")
 
@@ -201,6 +210,20 @@ class DiagnoseConfig:
         ``[max(band_floor, lo f0), min(0.5, hi f0)]``: 0.004 cycles/sample is
         Choudhury's lower Wiener-filter boundary (thesis 4.5.1 step 2), half to
         twice the fundamental holds the cycle and drops its harmonics (9eae956).
+    linear_relation_threshold : float
+        Line R^2 and in-phase coherence of OP on the control error (both
+        smoothed over a tenth of the cycle) at which OP and PV move as one
+        linear relation (:func:`engine.discriminators.linear_relation`).
+        Measured on the development family (bench/dev_family.py, 8 loops a
+        class): proportional-only level loops 1.00, averaging ones 0.77-0.94,
+        sticky limit cycles 0.02-0.80 except two proportional-dominant fast
+        cycles (Kc 2.9 and 4.5) at 0.94; healthy loops under loads 0.00-0.97.
+        0.95 therefore takes the proportional-only loops and leaves the
+        averaging ones, which a PI proportional-dominant at its cycle cannot
+        be told from, to the other tests.
+    linear_relation_weight : float
+        Weight of its "no_stiction" vote (one test's; it also silences
+        :data:`HOLD_TESTS`, which is where its strength lies).
     refine_min_j_ratio : float
         The Hammerstein identification (run for every oscillating loop, or one
         with stuck-then-slip episodes) replaces the ellipse/cluster S only
@@ -252,6 +275,8 @@ class DiagnoseConfig:
     min_mv_samples: int = 50
     band_floor: float = 0.004
     band_around_fundamental: tuple[float, float] = (0.5, 2.0)
+    linear_relation_threshold: float = 0.95
+    linear_relation_weight: float = 1.0
     refine_min_j_ratio: float = 0.2
     model_check: bool = True
     compensation: bool = True
@@ -481,3 +506,28 @@ def silence_saturated(evidence: list[Evidence], saturation_share: float, cfg: Di
             "makes this shape, so it does not single out the valve")
     return [replace(x, says="n/a", reason=x.reason + note)
             if x.test in SHAPE_TESTS and x.says == "stiction" else x for x in evidence]
+
+
+def linear_relation_evidence(d: Discrimination, cfg: DiagnoseConfig) -> Evidence:
+    """OP and the control error one in-phase linear relation (a straight line in
+    the PV-OP plane, coherent at the loop's frequencies): a witness against
+    stiction, never for it (:func:`engine.discriminators.linear_relation`)."""
+    says = "no_stiction" if np.isfinite(d.value) and d.value >= cfg.linear_relation_threshold else "n/a"
+    return _vote("linear_relation", says, d.value, cfg.linear_relation_threshold,
+                 cfg.linear_relation_weight, d.reason)
+
+
+def silence_linear(evidence: list[Evidence]) -> list[Evidence]:
+    """The stiction votes of :data:`HOLD_TESTS` set to n/a where the
+    ``linear_relation`` row says OP follows the error in phase: PV cannot hold
+    while OP travels when OP is a scaled copy of the error, so an episode
+    counted there is noise or load, not a valve (issue 17: false alarms on
+    proportional-only and averaging level loops). The measured valve
+    position's own tests keep their votes."""
+    if not any(x.test == "linear_relation" and x.says == "no_stiction" for x in evidence):
+        return evidence
+    note = ("; but OP follows the control error as one in-phase linear relation: no hold of PV "
+            "while OP travels can be read, so this does not single out the valve")
+    return [replace(x, says="n/a", reason=x.reason + note)
+            if x.test in HOLD_TESTS and x.says == "stiction" and "op-mv" not in x.reason else x
+            for x in evidence]

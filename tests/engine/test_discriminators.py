@@ -16,6 +16,7 @@ from engine.discriminators import (
     horch_xcorr,
     level_curve_fit_index,
     level_kink_kurtosis,
+    linear_relation,
     op_curve_fit_index,
 )
 from engine.errors import InputError, InsufficientData
@@ -201,3 +202,46 @@ def test_level_kink_kurtosis_invalid_input():
     with pytest.raises(InsufficientData):
         level_kink_kurtosis(np.ones(10), period_samples=100.0)
     assert level_kink_kurtosis(sine(), period_samples=float("nan")).says == "n/a"
+
+
+def _p_only_level(n=6000, kc=3.0, ti=None, S=0.0, seed=0):
+    """A level under proportional-only (or PI) control of its outflow valve, a
+    wandering inflow and noisy level transmitter; with S > 0 the valve sticks
+    (it moves only once OP has left its last position by S, then jumps there)."""
+    rng = np.random.default_rng(seed)
+    inflow = 50 + np.cumsum(rng.normal(0, 0.05, n))
+    inflow = inflow - np.convolve(inflow, np.ones(401) / 401, mode="same") + 50
+    h, integ, x = 50.0, 0.0, 50.0
+    pv, op = np.empty(n), np.empty(n)
+    for k in range(n):
+        pv[k] = h + 0.05 * rng.standard_normal()
+        e = 50.0 - pv[k]
+        if ti is not None:
+            integ += kc * e / ti
+        op[k] = np.clip(50.0 - kc * e - integ, 0, 100)
+        if abs(op[k] - x) > S:
+            x = op[k]
+        h += 0.02 * (inflow[k] - x)
+    return op, 50.0 - pv
+
+
+def test_linear_relation_sees_proportional_only_control():
+    # OP = bias - Kc e: a straight line in the PV-OP plane whatever the load
+    op, e = _p_only_level()
+    r = linear_relation(op, e, period_samples=400.0)
+    assert r.says == "no_stiction" and r.value > 0.95, r.reason
+
+
+def test_linear_relation_never_says_so_for_a_sticky_pi_loop():
+    # under PI the integral keeps OP travelling while the stuck valve holds PV
+    op, e = _p_only_level(kc=1.0, ti=200.0, S=4.0, seed=1)
+    r = linear_relation(op, e, period_samples=400.0)
+    assert r.says == "n/a" and r.value < 0.9, r.reason
+
+
+def test_linear_relation_needs_cycles_and_motion():
+    op, e = _p_only_level(n=1000)
+    assert "under 2 cycles" in linear_relation(op, e, period_samples=800.0).reason
+    assert linear_relation(np.full(500, 50.0), e[:500]).says == "n/a"
+    with pytest.raises(InputError):
+        linear_relation(op, e[:-1])
