@@ -44,6 +44,16 @@ K_EFF_FACTOR = 0.96
 #: leakage correlates neighbouring bins): var(mean bic^2) on white noise matched to
 #: 1 / (K_eff^2 L_eff) (same Monte Carlo: 0.31-0.44; the low end is taken).
 L_EFF_FACTOR = 0.30
+#: Cycles of the fundamental a segment must hold for the cubic (3 f0) test: the
+#: Hann window's main lobe is 4 bins wide, so at b cycles per segment the
+#: fundamental's own leakage reaches bin b + 2; with b >= 4 the harmonic's bins
+#: 3b - 1 .. 3b + 1 lie far outside it (issue 17: at b = 1, bin 3b - 1 = 2 sat
+#: inside the lobe and a pure sine was called nonlinear 100 times in 100).
+MIN_CUBIC_CYCLES = 4.0
+#: Segments the cubic test averages at least when it lengthens its segments to hold those cycles.
+MIN_CUBIC_SEGMENTS = 8
+#: Hann main lobe half-width (bins): harmonic bins this close to the fundamental are never tried.
+HANN_HALF_LOBE = 2
 
 
 @dataclass(frozen=True)
@@ -66,7 +76,8 @@ class BicoherenceResult:
     cubic : bool
         ``harmonic_coupling > harmonic_threshold``: the fundamental is phase-locked
         to its third harmonic. A symmetric stiction limit cycle (odd harmonics only)
-        has zero bispectrum, so the quadratic test alone misses it.
+        has zero bispectrum, so the quadratic test alone misses it. False where
+        the test does not apply (``cubic_applicable``).
     harmonic_coupling, harmonic_threshold : float
         Tricoherence at (f0, f0, f0) and its critical value ``ln(3/alpha_cubic)/K_eff``.
     fundamental : float
@@ -96,6 +107,14 @@ class BicoherenceResult:
     bicoherence : ndarray
         Squared-bicoherence map (<= 64 x 64, NaN outside the principal domain),
         ``bicoherence[i, j]`` at ``(f1, f2) = (freqs[i], freqs[j])``.
+    cubic_applicable : bool
+        The cubic test ran: at least :data:`MIN_CUBIC_CYCLES` cycles of the
+        fundamental per segment and 3 f0 below Nyquist.
+    cubic_cycles : float
+        Cycles of the fundamental per segment of the cubic test (``f0 nfft`` after
+        decimation; its segments are lengthened where the record allows).
+    cubic_reason : str
+        Why the cubic test did not apply ("" where it did).
     """
 
     ngi: float
@@ -123,6 +142,9 @@ class BicoherenceResult:
     decimation: int
     freqs: np.ndarray
     bicoherence: np.ndarray
+    cubic_applicable: bool = False
+    cubic_cycles: float = float("nan")
+    cubic_reason: str = ""
 
 
 def _principal_indices(nfft: int) -> tuple[np.ndarray, np.ndarray]:
@@ -194,7 +216,10 @@ def harmonic_coupling(X: np.ndarray, f0: float, nfft: int) -> tuple[float, int, 
     the tricoherence at (f0, f0, f0) (Collis et al. 1998). Under Gaussianity
     X(f0) and X(3 f0) are independent, so ``t3`` is exponential with mean 1/K,
     like a bicoherence bin. Bins 3 b - 1 .. 3 b + 1 are tried (the fundamental
-    rarely falls on a bin centre); returns the largest value and its bins.
+    rarely falls on a bin centre), never one within the Hann main lobe of the
+    fundamental (``|b3 - b| <= HANN_HALF_LOBE``: there X(b3) is the fundamental's
+    own leakage, phase-locked to it for any signal, a sine included); returns
+    the largest value and its bins.
     """
     b = int(round(f0 * nfft))
     best = (0.0, b, 3 * b)
@@ -203,7 +228,7 @@ def harmonic_coupling(X: np.ndarray, f0: float, nfft: int) -> tuple[float, int, 
     x1 = X[:, b] ** 3
     d1 = float((np.abs(x1) ** 2).sum())
     for b3 in (3 * b - 1, 3 * b, 3 * b + 1):
-        if b3 >= X.shape[1] - 1 or b3 <= b:
+        if b3 >= X.shape[1] - 1 or b3 - b <= HANN_HALF_LOBE:
             continue
         x3 = X[:, b3]
         den = d1 * float((np.abs(x3) ** 2).sum())
@@ -323,7 +348,9 @@ def bicoherence_test(
     its bispectrum is zero and NGI, NLI stay at their null values; the record is
     therefore also called nonlinear when the fundamental f0 is significantly
     phase-coupled to 3 f0 (tricoherence, exponential null of mean 1/K_eff, three
-    bins tried: critical value ``ln(3 / alpha_cubic) / K_eff``). A sinusoidal
+    bins tried: critical value ``ln(3 / alpha_cubic) / K_eff``), tested only
+    with at least :data:`MIN_CUBIC_CYCLES` cycles per segment, outside the
+    fundamental's main lobe ("not applicable" otherwise, ``cubic_reason``). A sinusoidal
     disturbance through a linear loop has no 3 f0 content and stays linear.
     When no significant quadratic peak exists, (f1, f2) = (f0, f0) for the band.
 
@@ -389,11 +416,28 @@ def bicoherence_test(
         # the strongest averaged segment bin from bin 2 to top - 1
         pw = (np.abs(X) ** 2).mean(axis=0)
         f0d = spectrum_peak(np.arange(pw.size) / nfft, pw, (1.5 / nfft, (top - 0.5) / nfft))
-    t3, _, _ = (
-        harmonic_coupling(X, f0d, nfft) if np.isfinite(f0d) and 3 * f0d < 0.5 else (0.0, 0, 0)
-    )
-    crit_t3 = float(np.log(3.0 / alpha_cubic) / k_eff)
-    cubic = bool(t3 > crit_t3)
+    # the cubic test's own segments: long enough for MIN_CUBIC_CYCLES cycles
+    # where the record still gives MIN_CUBIC_SEGMENTS of them
+    Xc, nfft_c, k_c = X, nfft, k_eff
+    if np.isfinite(f0d) and f0d * nfft < MIN_CUBIC_CYCLES:
+        want = int(2 ** np.ceil(np.log2(MIN_CUBIC_CYCLES / f0d)))
+        if a.size >= (MIN_CUBIC_SEGMENTS + 1) * want // 2:
+            Xc, nfft_c = _segment_spectra(a / np.std(a), want, want // 2), want
+            k_c = K_EFF_FACTOR * Xc.shape[0]
+    cycles = float(f0d * nfft_c) if np.isfinite(f0d) else float("nan")
+    if not np.isfinite(f0d):
+        cubic_reason = "no fundamental to test"
+    elif cycles < MIN_CUBIC_CYCLES:
+        cubic_reason = (f"{cycles:.1f} cycles of the fundamental per {nfft_c}-sample segment "
+                        f"(the 3 f0 test needs >= {MIN_CUBIC_CYCLES:g} in each of "
+                        f"{MIN_CUBIC_SEGMENTS} segments: a longer record)")
+    elif 3 * f0d >= 0.5 or 3 * round(f0d * nfft_c) + 1 >= Xc.shape[1] - 1:
+        cubic_reason = "3 f0 lies above the Nyquist frequency"
+    else:
+        cubic_reason = ""
+    t3 = harmonic_coupling(Xc, f0d, nfft_c)[0] if not cubic_reason else float("nan")
+    crit_t3 = float(np.log(3.0 / alpha_cubic) / k_c)
+    cubic = bool(not cubic_reason and t3 > crit_t3)
     sig = bic2 > crit_bin
     fa, fb = sorted((j[kmax] / nfft, i[kmax] / nfft))
     if nli <= 0 and np.isfinite(f0d):
@@ -444,4 +488,7 @@ def bicoherence_test(
         decimation=q,
         freqs=freqs,
         bicoherence=mp,
+        cubic_applicable=not cubic_reason,
+        cubic_cycles=cycles,
+        cubic_reason=cubic_reason,
     )

@@ -482,6 +482,7 @@ def _evidence(t: _Tests, n: int, integrating: bool, quality: QualityReport | Non
     rows: list[Evidence | None] = []
     if t.bic is not None and t.oscillating:
         rows.append(evi.bicoherence_evidence(t.bic, integrating=integrating, cfg=cfg))
+        rows.append(evi.bicoherence_cubic_evidence(t.bic, cfg))
     if t.yam is not None:
         rows.append(evi.yamashita_evidence(t.yam, oscillating=t.oscillating, cfg=cfg))
     for k, d in t.dres.items():

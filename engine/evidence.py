@@ -2,7 +2,8 @@
 
 DiagnoseConfig          -- every threshold and weight :func:`engine.diagnose.diagnose` uses
 Evidence                -- one row of the table (the test's figure, threshold, vote, weight, why)
-bicoherence_evidence    -- Choudhury et al. 2004's NGI/NLI quadratic test, with a cubic extension
+bicoherence_evidence    -- Choudhury et al. 2004's NGI/NLI quadratic test
+bicoherence_cubic_evidence -- the fundamental phase-locked to 3 f0 (>= 4 cycles per segment)
 yamashita_evidence      -- Yamashita 2006's rho3 on OP-MV or OP-PV
 horch_evidence          -- Horch 1999's OP-PV cross-correlation
 shape_evidence          -- area_ratio, curve_fit_index, op_curve_fit, level_curve_fit,
@@ -39,6 +40,7 @@ __all__ = [
     "SHAPE_TESTS",
     "DiagnoseConfig",
     "Evidence",
+    "bicoherence_cubic_evidence",
     "bicoherence_evidence",
     "horch_evidence",
     "linear_relation_evidence",
@@ -63,7 +65,7 @@ DIRECT_TESTS = ("stickslip_mv", "stickslip_ramp")
 #: as one in-phase linear relation (proportional-only or averaging control)
 #: no such hold can occur, so these read the controller, not the valve.
 HOLD_TESTS = ("stickslip", "stickslip_ramp", "model_slip_jump", "yamashita")
-SHAPE_TESTS = ("bicoherence", "area_ratio", "curve_fit_index", "op_curve_fit", "horch_xcorr",
+SHAPE_TESTS = ("bicoherence", "bicoherence_cubic", "area_ratio", "curve_fit_index", "op_curve_fit", "horch_xcorr",
                "level_curve_fit", "level_kink_kurtosis")
 
 
@@ -318,39 +320,56 @@ def _vote(test: str, says: str, value: float, threshold: float, weight: float, r
 
 
 def bicoherence_evidence(bic: BicoherenceResult, *, integrating: bool, cfg: DiagnoseConfig) -> Evidence:
-    """The bicoherence row: nonlinear control error says stiction, linear says no.
+    """The bicoherence row: quadratic phase coupling of the control error says
+    stiction, none says no.
 
     Notes
     -----
     Choudhury, Shah and Thornhill (2004) call a record nonlinear when NGI > 0
-    and NLI > 0 (thesis 4.5.1 step 1: quadratic phase coupling). Two parts of
-    the rule are not theirs (see :func:`engine.bicoherence.bicoherence_test`):
-    both indices are referred to the estimator's chi-squared null (Hinich
-    1982) rather than the printed thresholds, and a record is also called
-    nonlinear when the fundamental is phase-locked to its third harmonic (the
-    tricoherence test of this engine: a half-wave-symmetric stiction cycle has
-    odd harmonics only, so a zero bispectrum). The row names which part fired.
+    and NLI > 0 (thesis 4.5.1 step 1: quadratic phase coupling). Both indices
+    are referred to the estimator's chi-squared null (Hinich 1982) rather than
+    the printed thresholds (see :func:`engine.bicoherence.bicoherence_test`).
+    The 3 f0 coupling test has its own row (:func:`bicoherence_cubic_evidence`).
     """
-    if bic.quadratic:
-        rule = ("quadratic phase coupling, NGI > 0 and NLI > 0 against the chi-squared null "
-                "(Choudhury et al. 2004, nulls after Hinich 1982)")
-    elif bic.cubic:
-        rule = (f"f0 phase-locked to 3 f0 (tricoherence {bic.harmonic_coupling:.3f} > "
-                f"{bic.harmonic_threshold:.3f}; LoopScope's test for half-wave-symmetric cycles, "
-                "not Choudhury et al. 2004's)")
-    else:
-        rule = "neither the quadratic test (Choudhury et al. 2004) nor the 3 f0 coupling test fires"
+    rule = ("quadratic phase coupling, NGI > 0 and NLI > 0 against the chi-squared null "
+            "(Choudhury et al. 2004, nulls after Hinich 1982)" if bic.quadratic else
+            "no quadratic phase coupling (Choudhury et al. 2004)")
     why = (f"NGI {bic.ngi:.3f}, NLI {bic.nli:.3f}: control error is "
-           f"{'nonlinear' if bic.nonlinear else 'linear'} ({rule})")
-    says = "stiction" if bic.nonlinear else "no_stiction"
-    if integrating and not bic.nonlinear:
+           f"{'nonlinear' if bic.quadratic else 'linear'} ({rule})")
+    says = "stiction" if bic.quadratic else "no_stiction"
+    if integrating and not bic.quadratic:
         # Behind an integrator a sticky valve's cycle is a symmetric triangle,
         # whose bicoherence vanishes as a sine's does (measured on the level
         # sweep: NLI median -0.22 for sticky and healthy loops alike).
         says = "n/a"
         why += "; but a level loop's stiction cycle is symmetric, so linear is no evidence against it"
-    weight = cfg.bicoherence_weight if bic.nonlinear else cfg.linear_bicoherence_weight
+    weight = cfg.bicoherence_weight if bic.quadratic else cfg.linear_bicoherence_weight
     return _vote("bicoherence", says, bic.nli, bic.nli_threshold, weight, why)
+
+
+def bicoherence_cubic_evidence(bic: BicoherenceResult, cfg: DiagnoseConfig) -> Evidence:
+    """The 3 f0 row: the fundamental phase-locked to its third harmonic says
+    stiction; no coupling, or too few cycles per segment, says n/a.
+
+    Notes
+    -----
+    A half-wave-symmetric stiction cycle (odd harmonics only) has a zero
+    bispectrum, so the quadratic test misses it; its fundamental is locked to
+    3 f0 (tricoherence at (f0, f0, f0), Collis et al. 1998; LoopScope's test, not
+    Choudhury et al. 2004's). Tested with >= 4 cycles per segment and outside
+    the fundamental's Hann main lobe (:data:`engine.bicoherence.MIN_CUBIC_CYCLES`).
+    A sine has no 3 f0 content, but neither has a triangle much (1/9): no
+    coupling is no evidence against.
+    """
+    if not bic.cubic_applicable:
+        return _vote("bicoherence_cubic", "n/a", float("nan"), bic.harmonic_threshold, cfg.bicoherence_weight,
+                     f"3 f0 coupling not applicable: {bic.cubic_reason}")
+    says = "stiction" if bic.cubic else "n/a"
+    why = (f"tricoherence of f0 with 3 f0 {bic.harmonic_coupling:.3f} "
+           f"{'>' if bic.cubic else '<='} {bic.harmonic_threshold:.3f} at {bic.cubic_cycles:.1f} cycles "
+           f"per segment: f0 {'is' if bic.cubic else 'is not'} phase-locked to its third harmonic")
+    return _vote("bicoherence_cubic", says, bic.harmonic_coupling, bic.harmonic_threshold,
+                 cfg.bicoherence_weight, why)
 
 
 def yamashita_evidence(yam: YamashitaResult, *, oscillating: bool, cfg: DiagnoseConfig) -> Evidence | None:

@@ -222,3 +222,36 @@ def test_indices_invariant_to_gain_and_offset(seed, k, c):
 def test_invalid_input_is_rejected(x, kw, err):
     with pytest.raises(err):
         bicoherence_test(x, **kw)
+
+
+@pytest.mark.parametrize("n,period", [(1500, 128.0), (900, 60.0), (20000, 128.0), (6000, 400.0)])
+def test_cubic_never_calls_a_slow_sine_in_noise_nonlinear(n, period):
+    # issue 17: at one cycle per segment bin 3b - 1 lay inside the fundamental's
+    # Hann main lobe and a pure sine was called nonlinear 100 times in 100
+    t = np.arange(n)
+    fired = 0
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        x = np.sin(2 * np.pi * t / period + rng.uniform(0, 6.3)) + 0.3 * rng.standard_normal(n)
+        r = bicoherence_test(x, fundamental=1.0 / period)
+        fired += r.cubic
+        if not r.cubic_applicable:
+            assert r.cubic_cycles < 4 or "Nyquist" in r.cubic_reason, r.cubic_reason
+        else:
+            assert r.cubic_cycles >= 4
+    assert fired <= 1, fired
+
+
+def test_cubic_needs_four_cycles_per_segment():
+    t = np.arange(1500)
+    r = bicoherence_test(np.sin(2 * np.pi * t / 128.0), fundamental=1 / 128.0)
+    assert not r.cubic_applicable and not r.cubic and "cycles of the fundamental" in r.cubic_reason
+
+
+def test_cubic_finds_a_half_wave_symmetric_cycle():
+    # a symmetric clipped cycle (odd harmonics only: zero bispectrum) with many cycles a segment
+    rng = np.random.default_rng(3)
+    t = np.arange(8000)
+    x = np.clip(3 * np.sin(2 * np.pi * t / 25.0), -1, 1) + 0.1 * rng.standard_normal(t.size)
+    r = bicoherence_test(x, fundamental=1 / 25.0)
+    assert r.cubic_applicable and r.cubic, (r.harmonic_coupling, r.harmonic_threshold)

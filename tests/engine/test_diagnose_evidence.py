@@ -16,6 +16,7 @@ from engine.discriminators import Discrimination
 from engine.evidence import (
     DiagnoseConfig,
     Evidence,
+    bicoherence_cubic_evidence,
     bicoherence_evidence,
     horch_evidence,
     model_slip_evidence,
@@ -39,7 +40,7 @@ def bic(*, quadratic: bool, cubic: bool, ngi: float = 0.01, nli: float = 0.02) -
                              ngi_threshold=0.0, nli_threshold=0.0, mean_bic2=0.1, max_bic2=0.5, crit_mean=0.09,
                              crit_max=0.48, f1=0.02, f2=0.02, band=(0.01, 0.04), n_significant=3,
                              fraction_significant=0.01, tnli=0.5, K=15, nfft=128, decimation=1,
-                             freqs=E, bicoherence=np.empty((0, 0)))
+                             freqs=E, bicoherence=np.empty((0, 0)), cubic_applicable=True, cubic_cycles=6.0)
 
 
 def yam(rho3: float, *, pair: str = "op-mv", trust: float = 1.0, threshold: float = 0.25) -> YamashitaResult:
@@ -66,10 +67,15 @@ def test_quadratic_coupling_is_choudhurys_rule_and_says_stiction():
     assert "Choudhury et al. 2004" in r.reason and "3 f0" not in r.reason
 
 
-def test_cubic_coupling_is_not_credited_to_choudhury():
-    r = bicoherence_evidence(bic(quadratic=False, cubic=True), integrating=False, cfg=CFG)
-    assert r.says == "stiction"
-    assert "3 f0" in r.reason and "not Choudhury et al. 2004's" in r.reason
+def test_cubic_coupling_has_its_own_row():
+    # issue 17: the 3 f0 test is no longer folded into the bicoherence row
+    assert bicoherence_evidence(bic(quadratic=False, cubic=True), integrating=False, cfg=CFG).says == "no_stiction"
+    r = bicoherence_cubic_evidence(bic(quadratic=False, cubic=True), CFG)
+    assert (r.test, r.says) == ("bicoherence_cubic", "stiction") and "3 f0" in r.reason
+    assert bicoherence_cubic_evidence(bic(quadratic=True, cubic=False), CFG).says == "n/a"
+    na = dataclasses.replace(bic(quadratic=False, cubic=False), cubic_applicable=False, cubic_reason="1.0 cycles")
+    r = bicoherence_cubic_evidence(na, CFG)
+    assert r.says == "n/a" and "not applicable" in r.reason
 
 
 def test_linear_is_half_weight_against_and_no_evidence_on_a_level_loop():
