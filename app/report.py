@@ -192,6 +192,8 @@ def report_from_diagnosis(d: LoopDiagnosis) -> dict:
         "ts": json_safe(loop.ts),
         "verdict": d.verdict,
         "cause": d.cause,
+        # P(stiction), calibrated (engine.probability); null where no evidence was weighed
+        "probability": json_safe(getattr(d, "probability", None)),
         "data_quality": {"warnings": [str(w) for w in d.warnings]},
         "oscillation": {"detected": bool(osc is not None and osc.detected),
                         "period": json_safe(osc.period if osc is not None else None),

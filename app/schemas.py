@@ -135,6 +135,7 @@ class TriageRow(BaseModel):
     cause: str | None = Field(examples=["stiction"])
     S: float | None = Field(examples=[3.2], description="stiction band, % of OP span")
     period: float | None = Field(examples=[87.0], description="oscillation period, s")
+    probability: float | None = Field(default=None, examples=[0.93], description="P(stiction), calibrated")
     warnings: list[str] = Field(default_factory=list)
     analysed_at: str | None = Field(examples=["2026-01-01T00:00:05.000Z"])
 

@@ -155,6 +155,7 @@ analyses = Table(
     Column("J", Float, nullable=True),
     Column("period", Float, nullable=True),
     Column("warnings", Text, nullable=False, default="[]"),
+    Column("probability", Float, nullable=True),
     Column("t_start", Float, nullable=True),
     Column("t_end", Float, nullable=True),
     Column("n", Integer, nullable=True),
@@ -475,6 +476,7 @@ class Store:
                     verdict=_get(report, "verdict"), cause=_get(report, "cause"),
                     S=_num(_get(report, "quantification", "S")), J=_num(_get(report, "quantification", "J")),
                     period=_num(_get(report, "oscillation", "period")),
+                    probability=_num(_get(report, "probability")),
                     warnings=to_json(_get(report, "data_quality", "warnings") or []),
                     t_start=t_start, t_end=t_end, n=_get(report, "n"), elapsed_s=elapsed_s,
                     report=to_json(report)))
@@ -550,7 +552,7 @@ class Store:
         j = loops.outerjoin(latest, latest.c.loop == loops.c.name).outerjoin(
             analyses, analyses.c.id == latest.c.aid)
         cols = [loops.c.name.label("loop"), analyses.c.verdict, analyses.c.cause, analyses.c.S,
-                analyses.c.period, analyses.c.warnings, analyses.c.created_at.label("analysed_at")]
+                analyses.c.period, analyses.c.probability, analyses.c.warnings, analyses.c.created_at.label("analysed_at")]
         conds = []
         if verdict:
             conds.append(analyses.c.verdict == verdict)

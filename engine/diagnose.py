@@ -30,6 +30,7 @@ from engine.evidence import DIRECT_TESTS, DiagnoseConfig, Evidence
 from engine.identify import HammersteinFit, identify_hammerstein
 from engine.model_check import ModelCheck, check_model
 from engine.oscillation import OscillationResult, detect_oscillation
+from engine.probability import STICTION_MODEL, ProbabilityModel, stiction_probability
 from engine.quality import QualityReport, assess_quality
 from engine.quantify import QuantResult, quantify
 from engine.series import fill_gaps
@@ -66,6 +67,9 @@ class LoopDiagnosis:
         One sentence: why this verdict.
     score : float
         Weighted vote of the evidence (positive: stiction).
+    probability : float
+        P(stiction), calibrated (:mod:`engine.probability`); NaN where there is
+        no evidence to weigh (unusable data, PV frozen).
     evidence : tuple of Evidence
         The evidence table.
     quality, oscillation, bicoherence, yamashita, quantification
@@ -94,6 +98,7 @@ class LoopDiagnosis:
     reason: str
     score: float
     evidence: tuple[Evidence, ...]
+    probability: float = float("nan")
     quality: QualityReport | None = None
     oscillation: OscillationResult | None = None
     bicoherence: BicoherenceResult | None = None
@@ -136,11 +141,12 @@ class LoopState:
 
 @dataclass(frozen=True)
 class Decision:
-    """Outcome of :func:`decide`: the verdict, the weighted vote and why."""
+    """Outcome of :func:`decide`: the verdict, the weighted vote, why, and P(stiction)."""
 
     verdict: str
     score: float
     reason: str
+    probability: float = float("nan")
 
 
 def _run(failures: dict[str, str], part: str, fn: Callable[_P, _T], *args: _P.args,
@@ -221,7 +227,8 @@ def _quiet_loop(evidence: tuple[Evidence, ...], swing_period: float) -> tuple[st
     return "no_stiction", "no regular oscillation and no stuck-then-slip episode"
 
 
-def decide(evidence: tuple[Evidence, ...], config: DiagnoseConfig, state: LoopState) -> Decision:
+def decide(evidence: tuple[Evidence, ...], config: DiagnoseConfig, state: LoopState,
+           model: ProbabilityModel | None = None) -> Decision:
     """The decision rule: combine the evidence into a verdict.
 
     Parameters
@@ -233,6 +240,9 @@ def decide(evidence: tuple[Evidence, ...], config: DiagnoseConfig, state: LoopSt
     state : LoopState
         Whether the loop oscillates, PV is frozen, a slow swing, a failed
         oscillation test.
+    model : ProbabilityModel, optional
+        The calibration of P(stiction) (default
+        :data:`engine.probability.STICTION_MODEL`).
 
     Returns
     -------
@@ -284,6 +294,14 @@ def decide(evidence: tuple[Evidence, ...], config: DiagnoseConfig, state: LoopSt
                                  travels and PV does not follow (rule 0)
     ===================  ======  ==================================================
 
+    The verdict follows P(stiction) (:func:`engine.probability.stiction_probability`,
+    a logistic combination of the votes calibrated on development data):
+    "stiction" at ``model.p_hi`` or above, "no_stiction" at ``model.p_lo`` or
+    below, "inconclusive" between; the rules below give the reason where they
+    agree, and rules 0, 1 and 6 stand whatever the probability (a stuck
+    measured valve, PV frozen, the oscillation test failed). A model without
+    coefficients falls back to the rules alone.
+
     Rules, each with its physical reason:
 
     0. A ``valve_stuck`` row: "stiction" -- the measured valve position never
@@ -319,13 +337,45 @@ def decide(evidence: tuple[Evidence, ...], config: DiagnoseConfig, state: LoopSt
     sticky valve).
     """
     score = _score(evidence)
+    swing = bool(np.isfinite(state.swing_period) and not state.oscillating)
+    p = (float("nan") if state.pv_frozen else
+         stiction_probability(evidence, oscillating=state.oscillating, swing=swing, model=model))
     stuck = [ev for ev in evidence if ev.test == "valve_stuck" and ev.says == "stiction"]
     if stuck:
-        return Decision("stiction", score, stuck[0].reason)
+        return Decision("stiction", score, stuck[0].reason, p)
+    if model is None:
+        model = STICTION_MODEL
     verdict, reason = _rule(evidence, config, state, score)
+    if not state.pv_frozen and model.coef:
+        verdict, reason = _from_probability(evidence, state, p, model, verdict, reason)
     if state.oscillation_failure and verdict == "no_stiction":
         verdict, reason = "inconclusive", f"the oscillation test could not run ({state.oscillation_failure})"
-    return Decision(verdict, score, reason)
+    return Decision(verdict, score, reason, p)
+
+
+def _from_probability(evidence: tuple[Evidence, ...], state: LoopState, p: float, model: ProbabilityModel,
+                      rule_verdict: str, rule_reason: str) -> tuple[str, str]:
+    """The verdict from P(stiction): stiction at ``p_hi`` or above, no_stiction at
+    ``p_lo`` or below, inconclusive between (the rule's reason where it agrees)."""
+    verdict = "stiction" if p >= model.p_hi else "no_stiction" if p <= model.p_lo else "inconclusive"
+    pro = [ev.test for ev in evidence if ev.says == "stiction"]
+    con = [ev.test for ev in evidence if ev.says == "no_stiction"]
+    if np.isfinite(state.swing_period) and not state.oscillating and not pro and not con:
+        # evidence missing, not weighed: a swing the record is too short to
+        # confirm, and no test could read it (ask for a longer record)
+        verdict = rule_verdict
+    if verdict == rule_verdict:
+        return verdict, f"{rule_reason}; P(stiction) {p:.2f}"
+    votes = f"for: {', '.join(pro) or 'none'}; against: {', '.join(con) or 'none'}"
+    if verdict == "stiction":
+        return verdict, f"P(stiction) {p:.2f} ({votes})"
+    if verdict == "no_stiction":
+        what = "oscillating" if state.oscillating else "no regular oscillation"
+        return verdict, f"{what}, and the evidence points away from stiction: P(stiction) {p:.2f} ({votes})"
+    why = f"evidence balanced: P(stiction) {p:.2f} ({votes})"
+    if np.isfinite(state.swing_period) and not state.oscillating:
+        why += "; " + _quiet_loop(evidence, state.swing_period)[1]
+    return verdict, why
 
 
 def _cause(verdict: str, oscillating: bool, mc: ModelCheck | None, ctrl_phase: float,
@@ -691,6 +741,7 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None) -> LoopDiagnosis:
     cause = STUCK_CAUSE if t.pv_frozen else _cause(dec.verdict, t.oscillating, mc, t.ctrl_phase, cfg)
     return LoopDiagnosis(loop=loop, verdict=dec.verdict, cause=cause,
                          reason=_with_failures(dec.reason, dec.verdict, failures), score=dec.score,
+                         probability=dec.probability,
                          evidence=_agreement(ev, dec.verdict), quality=quality, oscillation=t.osc,
                          bicoherence=t.bic, yamashita=t.yam, quantification=t.quant, discriminators=t.dres,
                          stickslip=t.ss, stickslip_mv=t.ss_mv, model_check=mc, compensation=comp,

@@ -70,6 +70,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("model_check",),                  # the causes as model extensions
     ("advise",),                       # compensation advice and what-if on the loop model
     ("evidence",),                     # one evidence builder per test
+    ("probability",),                  # P(stiction) from the evidence, calibrated
     ("diagnose",),                     # the one composition
     ("__init__",),                     # the catalogue (lazy: imports nothing at module level)
 )

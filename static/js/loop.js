@@ -60,6 +60,7 @@ function renderSummary(r) {
   document.getElementById("facts").replaceChildren(
     figBox("verdict", word(r.verdict)),
     figBox("cause", word(r.cause)),
+    figBox("P(stiction)", Number.isFinite(r.probability) ? fmt(r.probability, 2) : "–"),
     figBox("S (% of OP span)", fmt(q.S, 2)),
     figBox("J (%)", fmt(q.J, 2)),
     figBox("period (s)", periodText),

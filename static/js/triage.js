@@ -62,7 +62,7 @@ function row(r) {
     "tr",
     { class: `sev-row sev-${sev}`, "data-loop": r.loop, "data-severity": sev },
     el("th", { scope: "row" }, el("span", { class: "swatch", style: `background:${SEVERITY_COLOR[sev]}`, "aria-hidden": "true" }), link),
-    el("td", {}, verdictBadge(r.verdict, sev)),
+    el("td", {}, verdictBadge(r.verdict, sev), Number.isFinite(r.probability) ? el("span", { class: "muted small prob", title: "P(stiction), calibrated" }, ` P ${fmt(r.probability, 2)}`) : ""),
     el("td", {}, word(r.cause)),
     el("td", { class: "num" }, fmt(r.S, 2)),
     el("td", { class: "num" }, fmt(r.period, 0)),

@@ -34,10 +34,12 @@ def test_upload_job_list_report_history_series(tmp_path: pathlib.Path, db_url: s
         tri = c.get("/api/v1/loops").json()
         assert tri["total"] == 2
         row = {x["loop"]: x for x in tri["loops"]}
-        assert set(row["FC101"]) == {"loop", "verdict", "cause", "S", "period", "warnings", "analysed_at"}
+        assert set(row["FC101"]) == {"loop", "verdict", "cause", "S", "period", "probability",
+                                  "warnings", "analysed_at"}
         # The hidden effect: the simulated sticky valve is found and sorts first (severity).
         assert row["FC101"]["verdict"] == "stiction" and tri["loops"][0]["loop"] == "FC101"
         assert row["FC101"]["S"] is not None and row["FC101"]["S"] > 1.0
+        assert row["FC101"]["probability"] > row["FC102"]["probability"]
 
         rep = c.get("/api/v1/loops/FC101/report").json()
         for k in REPORT_KEYS:

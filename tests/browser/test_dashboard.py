@@ -405,6 +405,13 @@ def test_triage_search_filter_sort_and_fleet_click(server, page, shot, uploaded)
     assert loops() == [STICKY]
     page.select_option("#f-verdict", "")
     page.wait_for_function("document.querySelectorAll('#loops-body tr[data-loop]').length === 2")
+    # filter by cause (the stuck-valve option carries its count)
+    page.select_option("#f-cause", "stiction")
+    page.wait_for_function("document.querySelectorAll('#loops-body tr[data-loop]').length === 1")
+    assert loops() == [STICKY] and "cause=stiction" in page.url
+    assert page.locator("#f-cause option[value='stuck_valve_or_dead_instrument']").inner_text().endswith("(0)")
+    page.select_option("#f-cause", "")
+    page.wait_for_function("document.querySelectorAll('#loops-body tr[data-loop]').length === 2")
     # sort by name, both ways (keyboard: the header buttons)
     page.focus("th button[data-sort='loop']")
     page.keyboard.press("Enter")

@@ -12,8 +12,18 @@ import dataclasses
 
 import pytest
 
-from engine.diagnose import DiagnoseConfig, LoopState, decide
+from engine.diagnose import DiagnoseConfig, Decision, LoopState
+from engine.diagnose import decide as _decide
 from engine.evidence import Evidence
+from engine.probability import ProbabilityModel
+
+#: The rules alone: a probability model without coefficients (the verdict of the
+#: calibrated model is tested in test_probability.py; these rules still give its reasons).
+RULES = ProbabilityModel(intercept=0.0)
+
+
+def decide(ev: tuple[Evidence, ...], cfg: DiagnoseConfig, state: LoopState) -> Decision:
+    return _decide(ev, cfg, state, RULES)
 
 CFG = DiagnoseConfig()
 NAN = float("nan")

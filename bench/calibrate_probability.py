@@ -1,0 +1,152 @@
+"""Fit the calibration of P(stiction) (engine.probability.STICTION_MODEL) on development data.
+
+Development data only (never the test family of evaluation/): the simulated suites and the
+ISDB loops of bench/bench_isdb.py, and the development family of bench/dev_family.py (evaluation's
+generator functions on shifted ranges, seeds below 1,000,000). Each loop is diagnosed once and
+its evidence table kept (``--collect``, cached as JSON); the fit (``--fit``) is an L2-penalised
+logistic regression of the label (sticky 1, healthy 0; stuck valves and unlabelled loops left
+out) on the features of :func:`engine.probability.features`: one indicator per test and vote
+(its log-likelihood ratio is the coefficient), whether the loop oscillates or swings slowly.
+
+Prints the coefficients as the Python literal of the constant, a reliability table (observed
+sticky share per probability bin) and the verdict figures at the chosen p_lo / p_hi.
+
+Run: ``.venv/bin/python bench/calibrate_probability.py --collect --fit``
+(``--per-class N`` development-family loops a class, default 12; ``--cache FILE``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import pathlib
+import sys
+import time
+
+import numpy as np
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+from bench_isdb import SUITES  # noqa: E402
+from dev_family import dev_family  # noqa: E402
+
+from engine.diagnose import diagnose  # noqa: E402
+from engine.probability import FEATURES, features  # noqa: E402
+
+CACHE = pathlib.Path("/tmp/loopscope_calibration.json")
+#: The label of a development loop: 1 sticky, 0 healthy, None (stuck valve, unknown) left out.
+LABEL = {"stiction": 1, "sticky": 1, "no_stiction": 0, "healthy": 0}
+
+
+def _record(group: str, name: str, loop, label: str) -> dict:
+    d = diagnose(loop)
+    osc = d.oscillation
+    return {"group": group, "name": name, "label": LABEL.get(label),
+            "oscillating": bool(osc is not None and osc.detected),
+            "swing": bool(osc is not None and not osc.detected and math.isfinite(osc.swing_period_samples)),
+            "pv_frozen": bool(d.stickslip is not None and d.stickslip.pv_frozen),
+            "rows": [[e.test, e.says, e.value if math.isfinite(e.value) else None,
+                      "op-mv" in e.reason] for e in d.evidence],
+            "verdict": d.verdict}
+
+
+def collect(per_class: int, cache: pathlib.Path, only: list[str] | None = None) -> list[dict]:
+    out = []
+    t0 = time.perf_counter()
+    groups = [(s, SUITES[s]) for s in SUITES] + [("dev_family", lambda: dev_family(per_class))]
+    groups = [g for g in groups if only is None or g[0] in only]
+    for group, make in groups:
+        for name, loop, label in make():
+            out.append(_record(group, name, loop, label))
+        print(f"collected {group}: {sum(r['group'] == group for r in out)} loops "
+              f"({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
+        cache.write_text(json.dumps(out))
+    return out
+
+
+def _design(recs: list[dict]) -> tuple[np.ndarray, np.ndarray]:
+    from engine.evidence import Evidence
+
+    X, y = [], []
+    for r in recs:
+        if r["label"] is None or r["pv_frozen"]:
+            continue
+        ev = tuple(Evidence(t, math.nan if v is None else v, 0.0, s, 1.0, "op-mv" if mv else "")
+                   for t, s, v, mv in r["rows"])
+        f = features(ev, oscillating=r["oscillating"], swing=r["swing"])
+        X.append([f[k] for k in FEATURES])
+        y.append(r["label"])
+    return np.asarray(X, float), np.asarray(y, float)
+
+
+def fit_logistic(X: np.ndarray, y: np.ndarray, l2: float) -> tuple[float, np.ndarray]:
+    """Newton (IRLS) for the penalised log-likelihood; the intercept is not penalised."""
+    A = np.column_stack([np.ones(len(X)), X])
+    w = np.zeros(A.shape[1])
+    pen = np.full(A.shape[1], l2)
+    pen[0] = 0.0
+    for _ in range(100):
+        p = 1.0 / (1.0 + np.exp(-A @ w))
+        g = A.T @ (y - p) - pen * w
+        H = (A * (p * (1 - p))[:, None]).T @ A + np.diag(pen)
+        step = np.linalg.solve(H, g)
+        w += step
+        if np.max(np.abs(step)) < 1e-8:
+            break
+    return float(w[0]), w[1:]
+
+
+def reliability(p: np.ndarray, y: np.ndarray) -> None:
+    print("\nreliability (development): bin, loops, mean P, observed sticky share")
+    for a, b in ((0, .2), (.2, .4), (.4, .6), (.6, .8), (.8, 1.0001)):
+        s = (p >= a) & (p < b)
+        if s.any():
+            print(f"  [{a:.1f}, {min(b, 1):.1f})  {int(s.sum()):4d}  {p[s].mean():.3f}  {y[s].mean():.3f}")
+
+
+def verdict_figures(p: np.ndarray, y: np.ndarray, p_lo: float, p_hi: float) -> None:
+    st, no = p >= p_hi, p <= p_lo
+    pos, neg = y == 1, y == 0
+    tpr, tnr = float((st & pos).sum() / max(pos.sum(), 1)), float((no & neg).sum() / max(neg.sum(), 1))
+    inc = float((~st & ~no).mean())
+    print(f"\np_lo {p_lo}, p_hi {p_hi}: sticky found {tpr:.3f}, healthy cleared {tnr:.3f}, "
+          f"balanced accuracy {(tpr + tnr) / 2:.3f}, inconclusive {inc:.3f}, "
+          f"false alarms {int((st & neg).sum())} of {int(neg.sum())}, missed {int((no & pos).sum())}")
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--collect", action="store_true")
+    ap.add_argument("--fit", action="store_true")
+    ap.add_argument("--per-class", type=int, default=12)
+    ap.add_argument("--cache", type=pathlib.Path, action="append",
+                    help=f"cache file(s) (default {CACHE}); --collect writes the first")
+    ap.add_argument("--groups", help="comma-separated suites (and dev_family) to collect; default all")
+    ap.add_argument("--l2", type=float, default=1.0)
+    ap.add_argument("--p-lo", type=float, default=0.35)
+    ap.add_argument("--p-hi", type=float, default=0.65)
+    args = ap.parse_args(argv)
+    caches = args.cache or [CACHE]
+    only = args.groups.split(",") if args.groups else None
+    recs = (collect(args.per_class, caches[0], only) if args.collect else
+            [r for c in caches for r in json.loads(c.read_text())])
+    if not args.fit:
+        return
+    X, y = _design(recs)
+    b0, w = fit_logistic(X, y, args.l2)
+    print(f"{len(y)} development loops ({int(y.sum())} sticky, {int((1 - y).sum())} healthy), "
+          f"L2 {args.l2}")
+    print(f"intercept={b0:.3f},")
+    print("coef={" + ", ".join(f'"{k}": {v:.3f}' for k, v in zip(FEATURES, w, strict=True) if abs(v) >= 5e-4) + "}")
+    used = X.sum(axis=0)
+    print("feature use (loops): " + ", ".join(f"{k} {int(u)}" for k, u in zip(FEATURES, used, strict=True) if u))
+    p = 1.0 / (1.0 + np.exp(-(b0 + X @ w)))
+    reliability(p, y)
+    verdict_figures(p, y, args.p_lo, args.p_hi)
+
+
+if __name__ == "__main__":
+    main()
