@@ -12,7 +12,7 @@ import dataclasses
 
 import pytest
 
-from engine.diagnose import DiagnoseConfig, Decision, LoopState
+from engine.diagnose import Decision, DiagnoseConfig, LoopState
 from engine.diagnose import decide as _decide
 from engine.evidence import Evidence
 from engine.probability import ProbabilityModel
