@@ -903,7 +903,9 @@ def linear_relation(
         # one long swing makes any two signals that follow it a line
         return _na("linear_relation", thr, f"the record holds under {min_cycles:g} cycles of "
                    f"{period_samples:.0f} samples: too few to show OP following PV all the time")
-    r2 = float(np.corrcoef(x, y)[0, 1] ** 2)
+    xc, yc = x - x.mean(), y - y.mean()
+    sxy, sxx, syy = float(xc @ yc), float(xc @ xc), float(yc @ yc)
+    r2 = sxy * sxy / (sxx * syy) if sxx > 0 and syy > 0 else 0.0
     cyc = 4.0 * period_samples if period_samples is not None and np.isfinite(period_samples) else 256.0
     nperseg = int(min(max(256.0, cyc), max(64, n // 8)))
     nperseg = min(nperseg, n)
