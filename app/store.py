@@ -157,6 +157,7 @@ analyses = Table(
     Column("warnings", Text, nullable=False, default="[]"),
     # JSON list: why the verdict is marginal (report key marginal_reasons); "[]" or NULL: it is not
     Column("marginal_reasons", Text, nullable=True),
+    Column("probability", Float, nullable=True),
     Column("t_start", Float, nullable=True),
     Column("t_end", Float, nullable=True),
     Column("n", Integer, nullable=True),
@@ -530,6 +531,7 @@ class Store:
                     verdict=_get(report, "verdict"), cause=_get(report, "cause"),
                     S=_num(_get(report, "quantification", "S")), J=_num(_get(report, "quantification", "J")),
                     period=_num(_get(report, "oscillation", "period")),
+                    probability=_num(_get(report, "probability")),
                     warnings=to_json(_get(report, "data_quality", "warnings") or []),
                     marginal_reasons=to_json(_get(report, "marginal_reasons") or []),
                     t_start=t_start, t_end=t_end, n=_get(report, "n"), elapsed_s=elapsed_s,
@@ -601,17 +603,19 @@ class Store:
         return select(analyses.c.loop, func.max(analyses.c.id).label("aid")).group_by(analyses.c.loop).subquery()
 
     def triage(self, *, verdict: str | None, q: str | None, sort: str, limit: int,
-               offset: int) -> tuple[list[dict], int]:
+               offset: int, cause: str | None = None) -> tuple[list[dict], int]:
         """The triage list: every loop with its latest analysis (None fields when not analysed yet)."""
         latest = self._latest_ids()
         j = loops.outerjoin(latest, latest.c.loop == loops.c.name).outerjoin(
             analyses, analyses.c.id == latest.c.aid)
         cols = [loops.c.name.label("loop"), analyses.c.verdict, analyses.c.cause, analyses.c.S,
-                analyses.c.period, analyses.c.warnings, analyses.c.marginal_reasons,
+                analyses.c.period, analyses.c.probability, analyses.c.warnings, analyses.c.marginal_reasons,
                 analyses.c.created_at.label("analysed_at")]
         conds = []
         if verdict:
             conds.append(analyses.c.verdict == verdict)
+        if cause:
+            conds.append(analyses.c.cause == cause)
         if q:
             esc = q.replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_")
             # SQLite's lower() folds ASCII only: the exact text matches too ('Kessel Ä').

@@ -30,6 +30,7 @@ from engine.evidence import DIRECT_TESTS, DiagnoseConfig, Evidence
 from engine.identify import HammersteinFit, identify_hammerstein
 from engine.model_check import ModelCheck, check_model
 from engine.oscillation import OscillationResult, detect_oscillation
+from engine.probability import STICTION_MODEL, ProbabilityModel, stiction_probability
 from engine.quality import QualityReport, assess_quality
 from engine.quantify import QuantResult, quantify
 from engine.series import fill_gaps
@@ -42,7 +43,11 @@ from engine.yamashita import YamashitaResult, yamashita
 __all__ = ["DiagnoseConfig", "Decision", "Evidence", "LoopDiagnosis", "LoopState", "diagnose", "decide", "marginal"]
 
 VERDICTS = ("stiction", "no_stiction", "inconclusive")
-CAUSES = ("stiction", "external_disturbance", "tuning", "none", "unknown")
+CAUSES = ("stiction", "external_disturbance", "tuning", "none", "unknown", "stuck_valve_or_dead_instrument")
+#: The cause where PV never moves while OP travels (CONTRACT section 3).
+STUCK_CAUSE = "stuck_valve_or_dead_instrument"
+#: Its finding, in words an engineer can act on.
+STUCK_FINDING = "stuck valve or dead transmitter: check the instrument, then stroke the valve"
 #: Parts whose failure an inconclusive verdict names.
 CORE_PARTS = ("oscillation", "bicoherence", "yamashita")
 
@@ -64,6 +69,9 @@ class LoopDiagnosis:
         One sentence: why this verdict.
     score : float
         Weighted vote of the evidence (positive: stiction).
+    probability : float
+        P(stiction), calibrated (:mod:`engine.probability`); NaN where there is
+        no evidence to weigh (unusable data, PV frozen).
     evidence : tuple of Evidence
         The evidence table.
     quality, oscillation, bicoherence, yamashita, quantification
@@ -94,6 +102,7 @@ class LoopDiagnosis:
     reason: str
     score: float
     evidence: tuple[Evidence, ...]
+    probability: float = float("nan")
     quality: QualityReport | None = None
     oscillation: OscillationResult | None = None
     bicoherence: BicoherenceResult | None = None
@@ -138,11 +147,12 @@ class LoopState:
 
 @dataclass(frozen=True)
 class Decision:
-    """Outcome of :func:`decide`: the verdict, the weighted vote and why."""
+    """Outcome of :func:`decide`: the verdict, the weighted vote, why, and P(stiction)."""
 
     verdict: str
     score: float
     reason: str
+    probability: float = float("nan")
 
 
 def _run(failures: dict[str, str], part: str, fn: Callable[_P, _T], *args: _P.args,
@@ -192,8 +202,9 @@ def _rule(evidence: tuple[Evidence, ...], cfg: DiagnoseConfig, state: LoopState,
     pro = [ev.test for ev in evidence if ev.says == "stiction" and ev.weight >= cfg.witness_weight]
     con = [ev.test for ev in evidence if ev.says == "no_stiction" and ev.weight > 0]
     if state.pv_frozen:
-        return "inconclusive", ("PV never moves while OP travels: a stuck valve or a dead "
-                                "instrument (check the transmitter, then stroke the valve)")
+        return "inconclusive", (f"{STUCK_FINDING} (PV never moves while OP travels: a stuck valve or a "
+                                "dead instrument; without the valve position the two look the same, "
+                                "so the verdict stays inconclusive)")
     direct = [t for t in pro if t in DIRECT_TESTS]
     if score >= cfg.stiction_score and (len(pro) >= cfg.min_stiction_tests or direct):
         return "stiction", f"{len(pro)} tests point to stiction ({', '.join(pro)}); score {score:+.1f}"
@@ -222,7 +233,8 @@ def _quiet_loop(evidence: tuple[Evidence, ...], swing_period: float) -> tuple[st
     return "no_stiction", "no regular oscillation and no stuck-then-slip episode"
 
 
-def decide(evidence: tuple[Evidence, ...], config: DiagnoseConfig, state: LoopState) -> Decision:
+def decide(evidence: tuple[Evidence, ...], config: DiagnoseConfig, state: LoopState,
+           model: ProbabilityModel | None = None) -> Decision:
     """The decision rule: combine the evidence into a verdict.
 
     Parameters
@@ -234,6 +246,9 @@ def decide(evidence: tuple[Evidence, ...], config: DiagnoseConfig, state: LoopSt
     state : LoopState
         Whether the loop oscillates, PV is frozen, a slow swing, a failed
         oscillation test.
+    model : ProbabilityModel, optional
+        The calibration of P(stiction) (default
+        :data:`engine.probability.STICTION_MODEL`).
 
     Returns
     -------
@@ -285,6 +300,14 @@ def decide(evidence: tuple[Evidence, ...], config: DiagnoseConfig, state: LoopSt
                                  travels and PV does not follow (rule 0)
     ===================  ======  ==================================================
 
+    The verdict follows P(stiction) (:func:`engine.probability.stiction_probability`,
+    a logistic combination of the votes calibrated on development data):
+    "stiction" at ``model.p_hi`` or above, "no_stiction" at ``model.p_lo`` or
+    below, "inconclusive" between; the rules below give the reason where they
+    agree, and rules 0, 1 and 6 stand whatever the probability (a stuck
+    measured valve, PV frozen, the oscillation test failed). A model without
+    coefficients falls back to the rules alone.
+
     Rules, each with its physical reason:
 
     0. A ``valve_stuck`` row: "stiction" -- the measured valve position never
@@ -320,13 +343,45 @@ def decide(evidence: tuple[Evidence, ...], config: DiagnoseConfig, state: LoopSt
     sticky valve).
     """
     score = _score(evidence)
+    swing = bool(np.isfinite(state.swing_period) and not state.oscillating)
+    p = (float("nan") if state.pv_frozen else
+         stiction_probability(evidence, oscillating=state.oscillating, swing=swing, model=model))
     stuck = [ev for ev in evidence if ev.test == "valve_stuck" and ev.says == "stiction"]
     if stuck:
-        return Decision("stiction", score, stuck[0].reason)
+        return Decision("stiction", score, stuck[0].reason, p)
+    if model is None:
+        model = STICTION_MODEL
     verdict, reason = _rule(evidence, config, state, score)
+    if not state.pv_frozen and model.coef:
+        verdict, reason = _from_probability(evidence, state, p, model, verdict, reason)
     if state.oscillation_failure and verdict == "no_stiction":
         verdict, reason = "inconclusive", f"the oscillation test could not run ({state.oscillation_failure})"
-    return Decision(verdict, score, reason)
+    return Decision(verdict, score, reason, p)
+
+
+def _from_probability(evidence: tuple[Evidence, ...], state: LoopState, p: float, model: ProbabilityModel,
+                      rule_verdict: str, rule_reason: str) -> tuple[str, str]:
+    """The verdict from P(stiction): stiction at ``p_hi`` or above, no_stiction at
+    ``p_lo`` or below, inconclusive between (the rule's reason where it agrees)."""
+    verdict = "stiction" if p >= model.p_hi else "no_stiction" if p <= model.p_lo else "inconclusive"
+    pro = [ev.test for ev in evidence if ev.says == "stiction"]
+    con = [ev.test for ev in evidence if ev.says == "no_stiction"]
+    if np.isfinite(state.swing_period) and not state.oscillating and not pro and not con:
+        # evidence missing, not weighed: a swing the record is too short to
+        # confirm, and no test could read it (ask for a longer record)
+        verdict = rule_verdict
+    if verdict == rule_verdict:
+        return verdict, f"{rule_reason}; P(stiction) {p:.2f}"
+    votes = f"for: {', '.join(pro) or 'none'}; against: {', '.join(con) or 'none'}"
+    if verdict == "stiction":
+        return verdict, f"P(stiction) {p:.2f} ({votes})"
+    if verdict == "no_stiction":
+        what = "oscillating" if state.oscillating else "no regular oscillation"
+        return verdict, f"{what}, and the evidence points away from stiction: P(stiction) {p:.2f} ({votes})"
+    why = f"evidence balanced: P(stiction) {p:.2f} ({votes})"
+    if np.isfinite(state.swing_period) and not state.oscillating:
+        why += "; " + _quiet_loop(evidence, state.swing_period)[1]
+    return verdict, why
 
 
 #: Thresholds only :func:`decide` reads.
@@ -346,7 +401,7 @@ MARGIN = 0.1
 
 def marginal(evidence: tuple[Evidence, ...], config: DiagnoseConfig, state: LoopState, *,
              rebuild: Callable[[DiagnoseConfig], tuple[Evidence, ...]] | None = None,
-             margin: float = MARGIN) -> tuple[str, ...]:
+             margin: float = MARGIN, model: ProbabilityModel | None = None) -> tuple[str, ...]:
     """Which thresholds flip the verdict when moved by ``margin`` either way.
 
     A verdict that a 10 % move of one threshold changes is not one the data
@@ -365,11 +420,23 @@ def marginal(evidence: tuple[Evidence, ...], config: DiagnoseConfig, state: Loop
 
     The other tests' own settings (oscillation, bands, identification, the
     model check) are measured by ``bench/bench_sensitivity.py``, not here:
-    moving them re-runs the costly tests. Returns one sentence per threshold that flips the
-    verdict; empty where none does.
+    moving them re-runs the costly tests. With a calibrated ``model`` (default
+    :data:`engine.probability.STICTION_MODEL`) its verdict thresholds ``p_lo`` and
+    ``p_hi`` are moved the same way. Returns one sentence per threshold that flips
+    the verdict; empty where none does.
     """
-    base = decide(evidence, config, state).verdict
+    model = STICTION_MODEL if model is None else model
+    base = decide(evidence, config, state, model).verdict
     reasons: list[str] = []
+    if model.coef:
+        for name in ("p_lo", "p_hi"):
+            value = getattr(model, name)
+            for f in (1.0 - margin, 1.0 + margin):
+                moved_model = replace(model, **{name: min(value * f, 1.0)})
+                if decide(evidence, config, state, moved_model).verdict != base:
+                    reasons.append(f"the verdict flips if P(stiction)'s {name} moves by {margin:.0%} "
+                                   f"({value:g} -> {value * f:g})")
+                    break
     for name in DECIDE_THRESHOLDS + (BUILDER_THRESHOLDS if rebuild is not None else ()):
         value = getattr(config, name)
         for f in (1.0 - margin, 1.0 + margin):
@@ -377,7 +444,7 @@ def marginal(evidence: tuple[Evidence, ...], config: DiagnoseConfig, state: Loop
             to = round(value * f) if isinstance(value, int) else value * f
             moved = replace(config, **{name: to})
             ev = evidence if rebuild is None or name in DECIDE_THRESHOLDS else rebuild(moved)
-            if to != value and decide(ev, moved, state).verdict != base:
+            if to != value and decide(ev, moved, state, model).verdict != base:
                 reasons.append(f"the verdict flips if {name} moves by {margin:.0%} ({value:g} -> {to:g})")
                 break
     for i, row in enumerate(evidence):
@@ -386,7 +453,7 @@ def marginal(evidence: tuple[Evidence, ...], config: DiagnoseConfig, state: Loop
             continue
         for says in ("stiction", "no_stiction", "n/a"):
             ev = evidence[:i] + (replace(row, says=says),) + evidence[i + 1:]
-            if says != row.says and decide(ev, config, state).verdict != base:
+            if says != row.says and decide(ev, config, state, model).verdict != base:
                 reasons.append(f"the verdict flips if {row.test} ({x:.3g}) crosses its threshold "
                                f"{t:.3g}, {abs(x - t) / abs(t):.0%} away")
                 break
@@ -441,6 +508,7 @@ class _Tests:
     ctrl_phase: float
     ss: StickSlipResult | None
     ss_mv: StickSlipResult | None
+    linear: Discrimination | None = None
 
     @property
     def pv_frozen(self) -> bool:
@@ -536,7 +604,10 @@ def _run_tests(loop: Loop, pv: np.ndarray, op: np.ndarray, e: np.ndarray, mv: np
     cycle = period if np.isfinite(period) else swing
     ss = _stickslip(op, pv, oscillating, cycle, integrating, cfg, failures)
     ss_mv = _run(failures, "stickslip_mv", find_stickslip, op, mv) if mv is not None else None
-    return _Tests(osc, oscillating, period, swing, bic, yam, quant, dres, ctrl_phase, ss, ss_mv)
+    linear = (_run(failures, "linear_relation", disc.linear_relation, op, e,
+                   cycle if np.isfinite(cycle) else None, threshold=cfg.linear_relation_threshold)
+              if not (ss is not None and ss.pv_frozen) else None)
+    return _Tests(osc, oscillating, period, swing, bic, yam, quant, dres, ctrl_phase, ss, ss_mv, linear)
 
 
 def _evidence(t: _Tests, n: int, integrating: bool, quality: QualityReport | None,
@@ -545,6 +616,7 @@ def _evidence(t: _Tests, n: int, integrating: bool, quality: QualityReport | Non
     rows: list[Evidence | None] = []
     if t.bic is not None and t.oscillating:
         rows.append(evi.bicoherence_evidence(t.bic, integrating=integrating, cfg=cfg))
+        rows.append(evi.bicoherence_cubic_evidence(t.bic, cfg))
     if t.yam is not None:
         rows.append(evi.yamashita_evidence(t.yam, oscillating=t.oscillating, cfg=cfg))
     for k, d in t.dres.items():
@@ -557,6 +629,8 @@ def _evidence(t: _Tests, n: int, integrating: bool, quality: QualityReport | Non
         rows.append(evi.stickslip_evidence(t.ss, oscillating=t.oscillating, period=t.period, n=n,
                                            sine_pv=sine_pv, cfg=cfg))
         rows.append(evi.stickslip_ramp_evidence(t.ss, sine_pv=sine_pv, cfg=cfg))
+    if t.linear is not None:
+        rows.append(evi.linear_relation_evidence(t.linear, cfg))
     sat = quality.saturation_share if quality is not None else 0.0
     return evi.silence_saturated([r for r in rows if r is not None], sat, cfg)
 
@@ -686,8 +760,9 @@ def _unusable(loop: Loop, quality: QualityReport | None, op: np.ndarray, pv: np.
     flags = sorted(quality.flags) if quality is not None else []
     ss = _run(failures, "stickslip", find_stickslip, op, pv) if n_finite >= cfg.min_frozen_samples else None
     frozen = bool(ss is not None and ss.pv_frozen)
-    verdict, cause = "inconclusive", "unknown"
-    reason = ("PV never moves while OP travels: a stuck valve or a dead instrument"
+    verdict, cause = "inconclusive", STUCK_CAUSE if frozen else "unknown"
+    reason = (f"{STUCK_FINDING} (PV never moves while OP travels: a stuck valve or a dead instrument; "
+              "without the valve position the two look the same, so the verdict stays inconclusive)"
               if frozen else f"data unusable for analysis ({', '.join(flags) or 'too few samples'})")
     if frozen and not any("stuck valve" in w for w in warnings):
         warnings.append(reason)
@@ -787,15 +862,17 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None, *, controller: PI
         S, S_source = float(mc.S), "model_check"
     slip = evi.model_slip_evidence(mc, ctrl_phase=t.ctrl_phase, cfg=cfg) if mc is not None else None
     ev += [x for x in (slip, _valve_stuck(t, op, pv, cfg, warnings)) if x is not None]
+    ev = evi.silence_linear(ev)
 
     state = LoopState(t.oscillating, t.pv_frozen, t.swing, failures.get("oscillation", ""))
     dec = decide(tuple(ev), cfg, state)
     margin = marginal(tuple(ev), cfg, state, rebuild=lambda c: _rebuilt(t, loop, quality, mc, op, pv, cfg, c))
     J, comp = _advice(loop, op, pv, dec.verdict == "stiction", S, hf, mc, t.pv_frozen, cfg, split, failures,
                       controller)
-    return LoopDiagnosis(loop=loop, verdict=dec.verdict, cause=_cause(dec.verdict, t.oscillating, mc,
-                                                                       t.ctrl_phase, cfg),
+    cause = STUCK_CAUSE if t.pv_frozen else _cause(dec.verdict, t.oscillating, mc, t.ctrl_phase, cfg)
+    return LoopDiagnosis(loop=loop, verdict=dec.verdict, cause=cause,
                          reason=_with_failures(dec.reason, dec.verdict, failures), score=dec.score,
+                         probability=dec.probability,
                          evidence=_agreement(ev, dec.verdict), quality=quality, oscillation=t.osc,
                          bicoherence=t.bic, yamashita=t.yam, quantification=t.quant, discriminators=t.dres,
                          stickslip=t.ss, stickslip_mv=t.ss_mv, model_check=mc, compensation=comp,

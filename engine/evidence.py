@@ -2,7 +2,8 @@
 
 DiagnoseConfig          -- every threshold and weight :func:`engine.diagnose.diagnose` uses
 Evidence                -- one row of the table (the test's figure, threshold, vote, weight, why)
-bicoherence_evidence    -- Choudhury et al. 2004's NGI/NLI quadratic test, with a cubic extension
+bicoherence_evidence    -- Choudhury et al. 2004's NGI/NLI quadratic test
+bicoherence_cubic_evidence -- the fundamental phase-locked to 3 f0 (>= 4 cycles per segment)
 yamashita_evidence      -- Yamashita 2006's rho3 on OP-MV or OP-PV
 horch_evidence          -- Horch 1999's OP-PV cross-correlation
 shape_evidence          -- area_ratio, curve_fit_index, op_curve_fit, level_curve_fit,
@@ -12,6 +13,8 @@ stickslip_evidence      -- stuck-then-slip episodes on PV (or a level loop's dPV
 stickslip_ramp_evidence -- one long clean OP ramp with PV frozen, then a jump
 model_slip_evidence     -- the model check's slip-jump finding
 valve_stuck_evidence    -- the measured position never moves while OP travels
+linear_relation_evidence -- OP and the error one in-phase linear relation: a witness against
+silence_linear          -- the readings that need PV to hold while OP travels n/a there
 silence_saturated       -- shape tests' stiction votes n/a where OP sits at a limit
 
 Each builder reads one test's result and says "stiction", "no_stiction" or
@@ -33,11 +36,15 @@ from engine.yamashita import YamashitaResult
 
 __all__ = [
     "DIRECT_TESTS",
+    "HOLD_TESTS",
     "SHAPE_TESTS",
     "DiagnoseConfig",
     "Evidence",
+    "bicoherence_cubic_evidence",
     "bicoherence_evidence",
     "horch_evidence",
+    "linear_relation_evidence",
+    "silence_linear",
     "model_slip_evidence",
     "shape_evidence",
     "silence_saturated",
@@ -54,7 +61,11 @@ DIRECT_TESTS = ("stickslip_mv", "stickslip_ramp")
 #: Tests that read stiction off the cycle's shape (nonlinearity, asymmetry,
 #: triangle/relay fits, the OP-PV phase): any other relay in the loop, such as
 #: OP clipped at its limits, makes the same shape.
-SHAPE_TESTS = ("bicoherence", "area_ratio", "curve_fit_index", "op_curve_fit", "horch_xcorr",
+#: Readings that need PV to hold while OP travels: where OP follows the error
+#: as one in-phase linear relation (proportional-only or averaging control)
+#: no such hold can occur, so these read the controller, not the valve.
+HOLD_TESTS = ("stickslip", "stickslip_ramp", "model_slip_jump", "yamashita")
+SHAPE_TESTS = ("bicoherence", "bicoherence_cubic", "area_ratio", "curve_fit_index", "op_curve_fit", "horch_xcorr",
                "level_curve_fit", "level_kink_kurtosis")
 
 
@@ -201,6 +212,20 @@ class DiagnoseConfig:
         ``[max(band_floor, lo f0), min(0.5, hi f0)]``: 0.004 cycles/sample is
         Choudhury's lower Wiener-filter boundary (thesis 4.5.1 step 2), half to
         twice the fundamental holds the cycle and drops its harmonics (9eae956).
+    linear_relation_threshold : float
+        Line R^2 and in-phase coherence of OP on the control error (both
+        smoothed over a tenth of the cycle) at which OP and PV move as one
+        linear relation (:func:`engine.discriminators.linear_relation`).
+        Measured on the development family (bench/dev_family.py, 8 loops a
+        class): proportional-only level loops 1.00, averaging ones 0.77-0.94,
+        sticky limit cycles 0.02-0.80 except two proportional-dominant fast
+        cycles (Kc 2.9 and 4.5) at 0.94; healthy loops under loads 0.00-0.97.
+        0.95 therefore takes the proportional-only loops and leaves the
+        averaging ones, which a PI proportional-dominant at its cycle cannot
+        be told from, to the other tests.
+    linear_relation_weight : float
+        Weight of its "no_stiction" vote (one test's; it also silences
+        :data:`HOLD_TESTS`, which is where its strength lies).
     refine_min_j_ratio : float
         The Hammerstein identification (run for every oscillating loop, or one
         with stuck-then-slip episodes) replaces the ellipse/cluster S only
@@ -252,6 +277,8 @@ class DiagnoseConfig:
     min_mv_samples: int = 50
     band_floor: float = 0.004
     band_around_fundamental: tuple[float, float] = (0.5, 2.0)
+    linear_relation_threshold: float = 0.95
+    linear_relation_weight: float = 1.0
     refine_min_j_ratio: float = 0.2
     model_check: bool = True
     compensation: bool = True
@@ -293,39 +320,56 @@ def _vote(test: str, says: str, value: float, threshold: float, weight: float, r
 
 
 def bicoherence_evidence(bic: BicoherenceResult, *, integrating: bool, cfg: DiagnoseConfig) -> Evidence:
-    """The bicoherence row: nonlinear control error says stiction, linear says no.
+    """The bicoherence row: quadratic phase coupling of the control error says
+    stiction, none says no.
 
     Notes
     -----
     Choudhury, Shah and Thornhill (2004) call a record nonlinear when NGI > 0
-    and NLI > 0 (thesis 4.5.1 step 1: quadratic phase coupling). Two parts of
-    the rule are not theirs (see :func:`engine.bicoherence.bicoherence_test`):
-    both indices are referred to the estimator's chi-squared null (Hinich
-    1982) rather than the printed thresholds, and a record is also called
-    nonlinear when the fundamental is phase-locked to its third harmonic (the
-    tricoherence test of this engine: a half-wave-symmetric stiction cycle has
-    odd harmonics only, so a zero bispectrum). The row names which part fired.
+    and NLI > 0 (thesis 4.5.1 step 1: quadratic phase coupling). Both indices
+    are referred to the estimator's chi-squared null (Hinich 1982) rather than
+    the printed thresholds (see :func:`engine.bicoherence.bicoherence_test`).
+    The 3 f0 coupling test has its own row (:func:`bicoherence_cubic_evidence`).
     """
-    if bic.quadratic:
-        rule = ("quadratic phase coupling, NGI > 0 and NLI > 0 against the chi-squared null "
-                "(Choudhury et al. 2004, nulls after Hinich 1982)")
-    elif bic.cubic:
-        rule = (f"f0 phase-locked to 3 f0 (tricoherence {bic.harmonic_coupling:.3f} > "
-                f"{bic.harmonic_threshold:.3f}; LoopScope's test for half-wave-symmetric cycles, "
-                "not Choudhury et al. 2004's)")
-    else:
-        rule = "neither the quadratic test (Choudhury et al. 2004) nor the 3 f0 coupling test fires"
+    rule = ("quadratic phase coupling, NGI > 0 and NLI > 0 against the chi-squared null "
+            "(Choudhury et al. 2004, nulls after Hinich 1982)" if bic.quadratic else
+            "no quadratic phase coupling (Choudhury et al. 2004)")
     why = (f"NGI {bic.ngi:.3f}, NLI {bic.nli:.3f}: control error is "
-           f"{'nonlinear' if bic.nonlinear else 'linear'} ({rule})")
-    says = "stiction" if bic.nonlinear else "no_stiction"
-    if integrating and not bic.nonlinear:
+           f"{'nonlinear' if bic.quadratic else 'linear'} ({rule})")
+    says = "stiction" if bic.quadratic else "no_stiction"
+    if integrating and not bic.quadratic:
         # Behind an integrator a sticky valve's cycle is a symmetric triangle,
         # whose bicoherence vanishes as a sine's does (measured on the level
         # sweep: NLI median -0.22 for sticky and healthy loops alike).
         says = "n/a"
         why += "; but a level loop's stiction cycle is symmetric, so linear is no evidence against it"
-    weight = cfg.bicoherence_weight if bic.nonlinear else cfg.linear_bicoherence_weight
+    weight = cfg.bicoherence_weight if bic.quadratic else cfg.linear_bicoherence_weight
     return _vote("bicoherence", says, bic.nli, bic.nli_threshold, weight, why)
+
+
+def bicoherence_cubic_evidence(bic: BicoherenceResult, cfg: DiagnoseConfig) -> Evidence:
+    """The 3 f0 row: the fundamental phase-locked to its third harmonic says
+    stiction; no coupling, or too few cycles per segment, says n/a.
+
+    Notes
+    -----
+    A half-wave-symmetric stiction cycle (odd harmonics only) has a zero
+    bispectrum, so the quadratic test misses it; its fundamental is locked to
+    3 f0 (tricoherence at (f0, f0, f0), Collis et al. 1998; LoopScope's test, not
+    Choudhury et al. 2004's). Tested with >= 4 cycles per segment and outside
+    the fundamental's Hann main lobe (:data:`engine.bicoherence.MIN_CUBIC_CYCLES`).
+    A sine has no 3 f0 content, but neither has a triangle much (1/9): no
+    coupling is no evidence against.
+    """
+    if not bic.cubic_applicable:
+        return _vote("bicoherence_cubic", "n/a", float("nan"), bic.harmonic_threshold, cfg.bicoherence_weight,
+                     f"3 f0 coupling not applicable: {bic.cubic_reason}")
+    says = "stiction" if bic.cubic else "n/a"
+    why = (f"tricoherence of f0 with 3 f0 {bic.harmonic_coupling:.3f} "
+           f"{'>' if bic.cubic else '<='} {bic.harmonic_threshold:.3f} at {bic.cubic_cycles:.1f} cycles "
+           f"per segment: f0 {'is' if bic.cubic else 'is not'} phase-locked to its third harmonic")
+    return _vote("bicoherence_cubic", says, bic.harmonic_coupling, bic.harmonic_threshold,
+                 cfg.bicoherence_weight, why)
 
 
 def yamashita_evidence(yam: YamashitaResult, *, oscillating: bool, cfg: DiagnoseConfig) -> Evidence | None:
@@ -483,3 +527,28 @@ def silence_saturated(evidence: list[Evidence], saturation_share: float, cfg: Di
             "makes this shape, so it does not single out the valve")
     return [replace(x, says="n/a", reason=x.reason + note)
             if x.test in SHAPE_TESTS and x.says == "stiction" else x for x in evidence]
+
+
+def linear_relation_evidence(d: Discrimination, cfg: DiagnoseConfig) -> Evidence:
+    """OP and the control error one in-phase linear relation (a straight line in
+    the PV-OP plane, coherent at the loop's frequencies): a witness against
+    stiction, never for it (:func:`engine.discriminators.linear_relation`)."""
+    says = "no_stiction" if np.isfinite(d.value) and d.value >= cfg.linear_relation_threshold else "n/a"
+    return _vote("linear_relation", says, d.value, cfg.linear_relation_threshold,
+                 cfg.linear_relation_weight, d.reason)
+
+
+def silence_linear(evidence: list[Evidence]) -> list[Evidence]:
+    """The stiction votes of :data:`HOLD_TESTS` set to n/a where the
+    ``linear_relation`` row says OP follows the error in phase: PV cannot hold
+    while OP travels when OP is a scaled copy of the error, so an episode
+    counted there is noise or load, not a valve (issue 17: false alarms on
+    proportional-only and averaging level loops). The measured valve
+    position's own tests keep their votes."""
+    if not any(x.test == "linear_relation" and x.says == "no_stiction" for x in evidence):
+        return evidence
+    note = ("; but OP follows the control error as one in-phase linear relation: no hold of PV "
+            "while OP travels can be read, so this does not single out the valve")
+    return [replace(x, says="n/a", reason=x.reason + note)
+            if x.test in HOLD_TESTS and x.says == "stiction" and "op-mv" not in x.reason else x
+            for x in evidence]

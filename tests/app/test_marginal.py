@@ -10,17 +10,26 @@ from tests.app.conftest import app_client, noise_csv, stiction_csv, wait_job
 
 
 def _on_the_threshold(loop):  # noqa: ANN001, ANN202 - an engine.types.Loop
-    """The real analysis, but with stiction_score set to the sticky loop's own score:
-    its verdict then sits exactly on a threshold, which a 10 % move flips."""
+    """The real analysis by the score rule alone (no calibrated probability), with
+    stiction_score set to the sticky loop's own score: its verdict then sits exactly
+    on a threshold, which a 10 % move flips."""
+    import importlib
+
     from app.jobs import _clean
     from app.report import report_from_diagnosis
-    from engine.diagnose import DiagnoseConfig, diagnose
+    from engine.probability import ProbabilityModel
+
+    dg = importlib.import_module("engine.diagnose")  # the module (engine.diagnose the name is the function)
 
     t = time.perf_counter()
-    cfg = DiagnoseConfig(compensation=False)
-    d = diagnose(loop, cfg)
-    if d.verdict == "stiction":
-        d = diagnose(loop, dataclasses.replace(cfg, stiction_score=d.score))
+    cfg = dg.DiagnoseConfig(compensation=False)
+    calibrated, dg.STICTION_MODEL = dg.STICTION_MODEL, ProbabilityModel(intercept=0.0)
+    try:
+        d = dg.diagnose(loop, cfg)
+        if d.verdict == "stiction":
+            d = dg.diagnose(loop, dataclasses.replace(cfg, stiction_score=d.score))
+    finally:
+        dg.STICTION_MODEL = calibrated
     return {"report": _clean(report_from_diagnosis(d)), "error": None, "elapsed_s": time.perf_counter() - t}
 
 
