@@ -17,6 +17,7 @@ run: install
 	$(VENV)/bin/loopscope serve
 
 test: install
+	$(PY) -m mypy engine
 	$(PY) -m pytest
 
 bench: install

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import ParamSpec, TypeVar
+from typing import Any, ParamSpec, TypeVar
 
 import numpy as np
 
@@ -442,7 +442,8 @@ def marginal(evidence: tuple[Evidence, ...], config: DiagnoseConfig, state: Loop
         for f in (1.0 - margin, 1.0 + margin):
             # a count moves by whole steps: 10 % of 2 tests is no move
             to = round(value * f) if isinstance(value, int) else value * f
-            moved = replace(config, **{name: to})
+            changes: dict[str, Any] = {name: to}  # one field of any type: typed for the checker
+            moved = replace(config, **changes)
             ev = evidence if rebuild is None or name in DECIDE_THRESHOLDS else rebuild(moved)
             if to != value and decide(ev, moved, state, model).verdict != base:
                 reasons.append(f"the verdict flips if {name} moves by {margin:.0%} ({value:g} -> {to:g})")

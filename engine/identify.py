@@ -493,10 +493,10 @@ def _identify(op, pv, ts, S0, n_S, n_J, J_max_ratio, max_samples, search_samples
     max_delay = int(min(max_delay, n // 10))
 
     if S0 is None or S0 <= 0:
-        S_grid = op_range * np.geomspace(*cfg.blind_band, n_S)
+        S_grid = op_range * np.geomspace(float(cfg.blind_band[0]), float(cfg.blind_band[1]), n_S)
         S_ref = float(np.median(S_grid))
     else:
-        S_grid = S0 * np.linspace(*cfg.prior_band, n_S)
+        S_grid = S0 * np.linspace(float(cfg.prior_band[0]), float(cfg.prior_band[1]), n_S)
         S_ref = float(S0)
         # The prior reads short where PV lags the valve: on lag-dominant and
         # integrating loops PV keeps moving while the valve sticks, which

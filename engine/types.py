@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import numpy.typing as npt
 
 from engine.errors import InputError, InsufficientData
 
@@ -17,7 +18,7 @@ LOOP_TYPES = ("flow", "level", "pressure", "temperature", "other")
 MIN_SAMPLES = 50
 
 
-def _as_series(name: str, x: object, n: int | None) -> np.ndarray:
+def _as_series(name: str, x: npt.ArrayLike, n: int | None) -> np.ndarray:
     a = np.asarray(x, dtype=float)
     if a.ndim != 1:
         raise InputError(f"{name} must be 1-D, got shape {a.shape}")
