@@ -561,33 +561,34 @@ def test_a_slow_swing_is_shown_as_unconfirmed_not_as_a_period(server, page, shot
 
 
 def test_a_marginal_verdict_is_said_on_the_loop_page_and_the_triage_list(server, page, shot):
-    """ISDB CHEM12 (a development loop) sits exactly on stiction_score: the report flags it
-    marginal and both pages say which threshold flips it.
+    """ISDB PAP7 (a development loop) has P(stiction) 0.34 against the no_stiction
+    threshold p_lo 0.35: the report flags it marginal and both pages say which
+    threshold flips it.
 
     Runs after the tests that count loops: it adds one they do not expect.
     """
-    isdb = pathlib.Path(__file__).resolve().parents[2] / ".." / "shared" / "realdata" / "isdb" / "CHEM12.csv"
+    isdb = pathlib.Path(__file__).resolve().parents[2] / ".." / "shared" / "realdata" / "isdb" / "PAP7.csv"
     if not isdb.exists():
         pytest.skip(f"{isdb} not present")
     import httpx
 
     auth = {"Authorization": f"Bearer {server.admin}"}
     r = httpx.post(f"{server.url}/api/v1/datasets", headers=auth, timeout=60,
-                   files=[("files", ("CHEM12.csv", isdb.read_bytes(), "text/csv"))])
+                   files=[("files", ("PAP7.csv", isdb.read_bytes(), "text/csv"))])
     assert r.status_code == 202, r.text
     job = r.json()["job_id"]
     for _ in range(JOB_TIMEOUT_MS // 500):
         if _get_json(server, f"/api/v1/jobs/{job}")["state"] in ("done", "failed"):
             break
         page.wait_for_timeout(500)
-    report = _get_json(server, "/api/v1/loops/CHEM12/report")
+    report = _get_json(server, "/api/v1/loops/PAP7/report")
     assert report["marginal"] is True, report["marginal_reasons"]
-    assert any("stiction_score" in r for r in report["marginal_reasons"])
-    page.goto(f"{server.url}/loops/CHEM12?token={server.admin}")
+    assert any("p_lo" in r for r in report["marginal_reasons"])
+    page.goto(f"{server.url}/loops/PAP7?token={server.admin}")
     page.wait_for_selector("#verdict-marginal:not([hidden])")
     said = page.inner_text("#verdict-marginal")
-    assert said.startswith("marginal: ") and "stiction_score moves by 10%" in said, said
+    assert said.startswith("marginal: ") and "p_lo moves by 10%" in said, said
     page.goto(f"{server.url}/")
-    page.wait_for_selector('#loops-body tr[data-loop="CHEM12"]')
-    assert "marginal" in page.inner_text('#loops-body tr[data-loop="CHEM12"]')
+    page.wait_for_selector('#loops-body tr[data-loop="PAP7"]')
+    assert "marginal" in page.inner_text('#loops-body tr[data-loop="PAP7"]')
     shot(page.locator("#loops-body"), "marginal")
