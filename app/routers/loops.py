@@ -85,6 +85,20 @@ async def _known(store: Any, loop: str) -> Any:
     return rec
 
 
+async def _analysis(store: Any, loop: str, analysis_id: int | None, *,
+                    raw: bool = False) -> tuple[dict[str, Any], dict[str, str]]:
+    """The stored analysis (latest or ``analysis_id``) and its headers; 404/409 where there is none."""
+    await _known(store, loop)
+    got = await run_in_threadpool(functools.partial(store.report, loop, analysis_id, raw=raw))
+    if got is None:
+        if analysis_id is not None:
+            raise HTTPException(404, detail=f"loop {loop!r} has no analysis {analysis_id}")
+        state = await run_in_threadpool(store.pending_loop_state, loop)
+        raise HTTPException(409, detail=f"loop {loop!r} has no analysis yet (its job is {state or 'not queued'})")
+    headers = {"X-Analysis-Id": str(got["analysis_id"]), "X-Analysed-At": iso(got["analysed_at"]) or ""}
+    return got, headers
+
+
 @router.get("/{loop:path}/report", summary="The loop's report (CONTRACT section 3)",
             response_model=dict[str, Any],
             responses={200: {"content": {"application/json": {"example": _REPORT_EXAMPLE}}},
@@ -97,14 +111,7 @@ async def get_report(
 ) -> Response:
     """The latest (or the given) analysis of the loop: the CONTRACT section 3 keys (a few KB);
     ``plots=1`` adds ``plots``."""
-    await _known(store, loop)
-    got = await run_in_threadpool(functools.partial(store.report, loop, analysis_id, raw=plots))
-    if got is None:
-        if analysis_id is not None:
-            raise HTTPException(404, detail=f"loop {loop!r} has no analysis {analysis_id}")
-        state = await run_in_threadpool(store.pending_loop_state, loop)
-        raise HTTPException(409, detail=f"loop {loop!r} has no analysis yet (its job is {state or 'not queued'})")
-    headers = {"X-Analysis-Id": str(got["analysis_id"]), "X-Analysed-At": iso(got["analysed_at"]) or ""}
+    got, headers = await _analysis(store, loop, analysis_id, raw=plots)
     if plots:  # the stored strict JSON as-is
         return Response(got["report"], media_type="application/json", headers=headers)
     report = got["report"]
@@ -121,14 +128,7 @@ async def get_plots(
 ) -> Response:
     """``report['plots']`` of the latest (or the given) analysis: ``{phase, bicoherence, yamashita,
     model_check, evidence, stickslip}`` (each may be null), with the analysis id in X-Analysis-Id."""
-    await _known(store, loop)
-    got = await run_in_threadpool(store.report, loop, analysis_id)
-    if got is None:
-        if analysis_id is not None:
-            raise HTTPException(404, detail=f"loop {loop!r} has no analysis {analysis_id}")
-        state = await run_in_threadpool(store.pending_loop_state, loop)
-        raise HTTPException(409, detail=f"loop {loop!r} has no analysis yet (its job is {state or 'not queued'})")
-    headers = {"X-Analysis-Id": str(got["analysis_id"]), "X-Analysed-At": iso(got["analysed_at"]) or ""}
+    got, headers = await _analysis(store, loop, analysis_id)
     return JSONResponse(got["report"].get("plots") or {}, headers=headers)
 
 
