@@ -50,17 +50,11 @@ __all__ = [
     "read_rows",
     "read_pi_webapi",
     "append_rows",
-    "ingest_flags",
     "loop_from_series",
     "loop_type_from_tag",
     "parse_mapping",
     "check_loop_name",
 ]
-
-#: Openings of the notes that say the samples were interpolated from irregular
-#: time stamps (written by :func:`loop_from_series`, read by :func:`ingest_flags`).
-_NOTE_IRREGULAR = "irregular sampling (steps from"
-_NOTE_TO_GRID = "resampled to the requested grid"
 
 #: Signal roles of a loop, in report order.
 ROLES = ("sp", "pv", "op", "mv")
@@ -537,17 +531,6 @@ def _nice_ts(ts: float) -> float:
     return float(f"{ts:.6g}")
 
 
-def ingest_flags(notes: Iterable[str]) -> IngestFlags:
-    """The :class:`engine.types.IngestFlags` of a loop rebuilt from its stored notes.
-
-    :func:`loop_from_series` sets the flags when it reads a record; a loop
-    the store rebuilds carries only the sentences it wrote, whose wording
-    this module owns (the engine never reads them).
-    """
-    return IngestFlags(resampled_from_irregular=any(
-        _NOTE_IRREGULAR in n or _NOTE_TO_GRID in n for n in notes))
-
-
 def loop_from_series(
     series: Mapping[str, tuple[np.ndarray, np.ndarray]],
     *,
@@ -652,7 +635,7 @@ def loop_from_series(
             mult = steps / ts
             if ts_given:
                 resampled = True
-                out_notes.append(f"time stamps (steps from {lo:g} to {hi:g} s) {_NOTE_TO_GRID} "
+                out_notes.append(f"time stamps (steps from {lo:g} to {hi:g} s) resampled to the requested grid "
                                  f"of {ts:g} s by linear interpolation")
             elif np.all(np.abs(mult - np.round(mult)) <= _REGULAR_TOL) and max_gap is not None:
                 missing = int(np.round(mult).sum() - steps.size)
@@ -660,7 +643,7 @@ def loop_from_series(
                                  f"{max_gap:g} samples are left as gaps")
             else:
                 resampled = True
-                out_notes.append(f"{_NOTE_IRREGULAR} {lo:g} to {hi:g} s): resampled to a uniform "
+                out_notes.append(f"irregular sampling (steps from {lo:g} to {hi:g} s): resampled to a uniform "
                                  f"grid of {ts:g} s by linear interpolation")
     sp = values.get("sp")
     if sp is not None and not np.isfinite(sp).any():

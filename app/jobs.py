@@ -154,7 +154,7 @@ def parse_file(path: str, data_dir: str, version: str, part: str, *, name: str |
         files.write_part(key, version, part, lp)
         rows.append({"name": lp.name, "key": key, "ts": float(lp.ts), "loop_type": lp.loop_type,
                      "t0": float(lp.t0), "t_end": float(lp.t0 + lp.ts * (lp.n - 1)), "n": int(lp.n),
-                     "version": version, "notes": list(lp.notes)})
+                     "version": version, "notes": list(lp.notes), "ingest": lp.ingest})
     errors = [f"{e.loop}: {e.message}" if hasattr(e, "message") else str(e) for e in res.errors]
     return {"loops": rows, "errors": errors, "notes": [str(n) for n in res.notes], "error": None,
             "too_large": None}

@@ -23,7 +23,7 @@ import re
 import time
 import uuid
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -50,6 +50,8 @@ from sqlalchemy import (
 )
 from sqlalchemy.engine import Engine, make_url
 from sqlalchemy.exc import IntegrityError
+
+from engine.types import IngestFlags
 
 __all__ = [
     "Store",
@@ -108,6 +110,8 @@ loops = Table(
     Column("parts", Integer, nullable=False),
     Column("notes", Text, nullable=False, default="[]"),
     Column("updated_at", Float, nullable=False),
+    # engine.types.IngestFlags as a JSON object of its fields (migration 0005)
+    Column("ingest", Text, nullable=False, default="{}"),
 )
 
 jobs = Table(
@@ -252,6 +256,13 @@ class LoopRecord:
     parts: int
     notes: tuple[str, ...]
     updated_at: float
+    #: What the reader did to the record, as the engine reads it (``Loop.ingest``).
+    ingest: IngestFlags = IngestFlags()
+
+
+def _ingest_json(flags: IngestFlags) -> str:
+    """The ``loops.ingest`` column's text of a loop's :class:`engine.types.IngestFlags`."""
+    return json.dumps(asdict(flags), sort_keys=True)
 
 
 def _loop_record(row: Any) -> LoopRecord:
@@ -260,6 +271,7 @@ def _loop_record(row: Any) -> LoopRecord:
         name=m["name"], key=m["key"], dataset_id=m["dataset_id"], ts=m["ts"], loop_type=m["loop_type"],
         t0=m["t0"], t_end=m["t_end"], n=m["n"], version=m["version"], parts=m["parts"],
         notes=tuple(json.loads(m["notes"] or "[]")), updated_at=m["updated_at"],
+        ingest=IngestFlags(**json.loads(m["ingest"] or "{}")),
     )
 
 
@@ -306,8 +318,8 @@ class Store:
                 cur.close()
 
     # -- schema -------------------------------------------------------------------------------
-    def migrate(self) -> None:
-        """Create or upgrade the schema to the newest Alembic revision."""
+    def migrate(self, revision: str = "head") -> None:
+        """Create or upgrade the schema to the newest Alembic revision (or to ``revision``)."""
         from alembic import command
         from alembic.config import Config
 
@@ -317,7 +329,7 @@ class Store:
         cfg.set_main_option("sqlalchemy.url", self.url.replace("%", "%%"))
         with self.engine.begin() as conn:
             cfg.attributes["connection"] = conn
-            command.upgrade(cfg, "head")
+            command.upgrade(cfg, revision)
 
     def ping(self) -> None:
         """Raise when the database does not answer."""
@@ -370,7 +382,8 @@ class Store:
                        kind: str = "upload") -> str:
         """Record an upload and queue its analysis, in ONE transaction; returns the job id.
 
-        ``loop_meta`` rows carry name, key, ts, loop_type, t0, t_end, n, version, notes.
+        ``loop_meta`` rows carry name, key, ts, loop_type, t0, t_end, n, version, notes and
+        ingest (the loop's :class:`engine.types.IngestFlags`).
         """
         job_id = new_id()
         t = now()
@@ -390,7 +403,8 @@ class Store:
 
     @staticmethod
     def _upsert_loop(conn: Any, values: dict) -> None:
-        values = {**values, "notes": json.dumps(list(values.get("notes", ())))}
+        values = {**values, "notes": json.dumps(list(values.get("notes", ()))),
+                  "ingest": _ingest_json(values.get("ingest", IngestFlags()))}
         n = conn.execute(update(loops).where(loops.c.name == values["name"]).values(**values)).rowcount
         if not n:
             conn.execute(loops.insert().values(**values))
@@ -840,7 +854,6 @@ class LoopFiles:
 
     def loop(self, rec: LoopRecord, *, window_s: float | None = None) -> Any:
         """An ``engine.types.Loop`` of the stored data (the latest ``window_s`` seconds if given)."""
-        from app.ingest import ingest_flags
         from engine.types import Loop
 
         start = None if window_s is None else rec.t_end - window_s
@@ -848,4 +861,4 @@ class LoopFiles:
         sp = s["sp"] if np.isfinite(s["sp"]).any() else None
         mv = s["mv"] if np.isfinite(s["mv"]).any() else None
         return Loop(pv=s["pv"], op=s["op"], sp=sp, mv=mv, ts=rec.ts, name=rec.name,
-                    loop_type=rec.loop_type, t0=s["t0"], notes=rec.notes, ingest=ingest_flags(rec.notes))
+                    loop_type=rec.loop_type, t0=s["t0"], notes=rec.notes, ingest=rec.ingest)

@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from app import ingest
-from app.ingest import IngestError, append_rows, ingest_flags, read_loops, read_pi_webapi, read_rows
+from app.ingest import IngestError, append_rows, read_loops, read_pi_webapi, read_rows
 
 ISDB = pathlib.Path(__file__).resolve().parents[2] / ".." / "shared" / "realdata" / "isdb"
 
@@ -232,9 +232,8 @@ def test_irregular_sampling_resampled_with_note(tmp_path):
     f = _write(tmp_path / "a.csv", ["t", "pv", "op"], [t, f_(t), f_(t) + 50])
     lp = read_loops(f).loops[0]
     assert any("irregular sampling" in n for n in lp.notes)
-    # the engine reads the structured flag; the store rebuilds it from the stored notes
+    # the engine reads the structured flag (stored with the loop: tests/app/test_ingest_flags.py)
     assert lp.ingest.resampled_from_irregular
-    assert ingest_flags(lp.notes) == lp.ingest
     assert lp.ts == pytest.approx(1.0, rel=0.05)
     ok = np.isfinite(lp.pv)
     assert ok.mean() > 0.99
