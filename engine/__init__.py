@@ -65,6 +65,11 @@ whatif               -- a loop model's series without and with one compensator
 import importlib as _importlib
 import sys as _sys
 import types as _pytypes
+from collections.abc import Callable as _Callable
+from typing import Any as _Any
+
+#: What the catalogue hands out: a function or a class of the engine.
+_Exported = _Callable[..., _Any] | type
 
 # Lazy re-exports (PEP 562): ``import engine.types`` from the readers must not pay
 # for numba and scipy.signal; a name is imported from its module on first use.
@@ -96,27 +101,49 @@ _WHERE = {
 }
 
 
+def _entry(name: str) -> property:
+    """A catalogue name that is also its module's name, as a data descriptor.
+
+    Importing ``engine.diagnose`` (the module) binds the submodule on the
+    package through this setter, which keeps the name meaning the function;
+    reading it imports the function from its module.
+    """
+
+    def read(self: _pytypes.ModuleType) -> _Exported:
+        return _exported(name)
+
+    def bind(self: _pytypes.ModuleType, module: _pytypes.ModuleType) -> None:
+        """The import system binding the submodule of the same name: ignored."""
+
+    return property(read, bind, doc=f"engine.{_WHERE[name]}.{name}")
+
+
 class _Catalogue(_pytypes.ModuleType):
     """The package module: a catalogue name always means the function or class.
 
-    ``diagnose``, ``quantify`` and ``yamashita`` are also module names; loading
-    such a submodule would otherwise rebind ``engine.diagnose`` to the module.
+    ``advise``, ``diagnose``, ``quantify`` and ``yamashita`` are also module
+    names; loading such a submodule would otherwise rebind ``engine.diagnose``
+    to the module.
     """
 
-    def __setattr__(self, name: str, value: object) -> None:
-        if name in _WHERE and isinstance(value, _pytypes.ModuleType):
-            return
-        super().__setattr__(name, value)
+    advise = _entry("advise")
+    diagnose = _entry("diagnose")
+    quantify = _entry("quantify")
+    yamashita = _entry("yamashita")
 
 
 _sys.modules[__name__].__class__ = _Catalogue
 
 
-def __getattr__(name: str) -> object:
-    module = _WHERE.get(name)
-    if module is None:
+def _exported(name: str) -> _Exported:
+    value: _Exported = getattr(_importlib.import_module(f"engine.{_WHERE[name]}"), name)
+    return value
+
+
+def __getattr__(name: str) -> _Exported:
+    if name not in _WHERE:
         raise AttributeError(f"module 'engine' has no attribute {name!r}")
-    value = getattr(_importlib.import_module(f"engine.{module}"), name)
+    value = _exported(name)
     globals()[name] = value
     return value
 
