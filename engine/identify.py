@@ -50,11 +50,14 @@ from engine import valves as _valves
 from engine._jit import cache_depends_on as _cache_depends_on
 from engine.errors import InputError, InsufficientData
 from engine.linear_fit import (
+    LINEAR_FIT,
+    FittedProcess,
     batch_gain_rss,
     decimation_factor,
     fit_linear,
     fit_process,
     lowpass_bank,
+    search_grids,
     simulate_process,
     tau_grid,
 )
@@ -78,6 +81,19 @@ OPPOSITE_TAP_GAIN = 0.25
 #: Half-width of the joint (S, J) search around the prior band, as a share of
 #: it (the second route of :func:`identify_hammerstein`).
 S_SPAN = 0.15
+
+#: Steps of the pre-roll ramp that leaves a valve stuck just after moving up
+#: (down): a travel of ``2 (S + J) + 1`` % of span ending at OP's first sample,
+#: in 4 steps, each larger than the slip jump and together past the band, so
+#: the valve slips and moves whatever its state (411f5a2, 21e9703; not tuned).
+PREROLL_STEPS = 4
+
+#: The burn-in's start states include those the record's first samples,
+#: played backwards, leave behind: at most 400 of them (411f5a2, not tuned;
+#: enough for several cycles of the loops measured), a quarter of the record
+#: at most (``BURN_IN_MIRROR_DIVISOR``).
+BURN_IN_MIRROR = 400
+BURN_IN_MIRROR_DIVISOR = 4
 
 
 @dataclass(frozen=True)
@@ -105,14 +121,69 @@ class IdentifyConfig:
         0.31 and 0.16 but lost 6 of 53 J-sweep loops).
     swing_share : float
         With a prior, the S grid reaches up to this share of OP's swing
-        (2nd to 98th percentile) where that exceeds ``prior_band[1] * S0``
+        (``swing_percentiles``) where that exceeds ``prior_band[1] * S0``
         (1.0: a limit cycle's OP travels at least the band between
-        reversals; log-spaced, ``n_S + 4`` points).
+        reversals; log-spaced, ``n_S + swing_points`` points).
     zoom_pole_power : float
         The zoom stages try the poles ``a``, ``a**p`` and ``a**(1/p)`` around
         the best linear part (0.85: a time constant 15 % either side, the
         spacing of the 10-point pole grid on records of a few hundred samples
         per tau).
+
+    The grids and neighbourhoods below were not tuned: each is kept from the
+    commit that introduced it (named), with which the bench_isdb and
+    bench_model_check figures of the README were measured.
+
+    coarse_poles, coarse_delays : int
+        The global grid's linear parts: 5 log-spaced time constants by 7
+        log-spaced delays (the gain and bias are least squares for each; the
+        winner's linear part is refitted finely) (7070222).
+    near_delay_min, near_delay_divisor : int
+        The winner's refit tries the delays within ``max(2, d // 2)`` of its
+        coarse delay d: the coarse delay grid's spacing at d (7070222).
+    row_stride : int
+        The (S, J) grids' normal equations use every 2nd row (2): neighbouring
+        rows are nearly redundant, and the candidates are many (324e4ad).
+    zoom_rounds, zoom_shrink, zoom_half : int, float, int
+        Two zooms of the (S, J) grid, each with steps a third of the last
+        (3.0), 3 steps either side of the best (7070222).
+    zoom_window : float
+        The zooms score the last 1.5 x search_samples samples (1.5): a longer
+        window than the global grid's, as they compare close candidates (7070222).
+    zoom_delays : int
+        Delays within 1 of the best refitted after each zoom (7070222).
+    single_point_step : float
+        The zoom's step where the grid has a single point: a tenth of the
+        reference band (0.1) (7070222).
+    max_pole : float
+        The zoom's poles are clipped below 1 at 0.9999 (a lag of 10^4
+        samples, still not an integrator) (7070222).
+    start_delays, seed_stride, half_jump : int, int, float
+        The joint route's starts: the first route's linear part refitted over
+        delays within 2 of its own; the J = 0 and half-band-jump (J = 0.5 S)
+        starts fitted on every 2nd row, as they only seed the grid (130daa8,
+        c751f74, 9c4ee38).
+    joint_S_points, joint_J_points : int
+        The joint route's coarse grid: 9 bands across +-S_SPAN of the prior by
+        16 jumps from 0 to J_max_ratio S (b6e7cfe, 130daa8).
+    joint_fine_S : (float, int)
+        Its fine band grid: ``S_SPAN / 8`` times the band in 5 points around
+        the best (8.0, 5: a quarter of the coarse spacing) (b6e7cfe).
+    joint_fine_J : (float, float, int)
+        Its fine jump grid: ``J + step * S * linspace(-w, w, n)`` with (0.1,
+        0.8, 9), as the model check's slip jump (130daa8).
+    joint_refit_delays : int
+        The joint route's refit tries delays within 3 of the seed's (0b846e8).
+    joint_rounds, settled_log_pole : int, float
+        At most 2 rounds; a round whose refit kept the delay and moved the
+        pole by less than 0.1 in log ends the search (8d096f8).
+    op_range_percentiles : (float, float)
+        OP's range, which scales the blind S grid, is between its 1st and 99th
+        percentile (a spike does not widen the grid) (7070222).
+    swing_percentiles, swing_points : (float, float), int
+        OP's swing for ``swing_share`` is between its 2nd and 98th percentile;
+        the widened grid has ``n_S + 4`` points (the same spacing over a
+        longer span) (0f05f75, issue 16, not tuned).
     """
 
     prior_band: tuple[float, float] = (0.7, 1.4)
@@ -120,6 +191,31 @@ class IdentifyConfig:
     zoom_pole_power: float = 0.85
     swing_share: float = 1.0
     kernels: tuple[int, ...] = (KERNEL_CHOUDHURY,)
+    coarse_poles: int = 5
+    coarse_delays: int = 7
+    near_delay_min: int = 2
+    near_delay_divisor: int = 2
+    row_stride: int = 2
+    zoom_rounds: int = 2
+    zoom_shrink: float = 3.0
+    zoom_half: int = 3
+    zoom_window: float = 1.5
+    zoom_delays: int = 1
+    single_point_step: float = 0.1
+    max_pole: float = 0.9999
+    start_delays: int = 2
+    seed_stride: int = 2
+    half_jump: float = 0.5
+    joint_S_points: int = 9
+    joint_J_points: int = 16
+    joint_fine_S: tuple[float, int] = (8.0, 5)
+    joint_fine_J: tuple[float, float, int] = (0.1, 0.8, 9)
+    joint_refit_delays: int = 3
+    joint_rounds: int = 2
+    settled_log_pole: float = 0.1
+    op_range_percentiles: tuple[float, float] = (1.0, 99.0)
+    swing_percentiles: tuple[float, float] = (2.0, 98.0)
+    swing_points: int = 4
 
     def __post_init__(self) -> None:
         for name, (lo, hi) in (("prior_band", self.prior_band), ("blind_band", self.blind_band)):
@@ -193,13 +289,12 @@ def _valve_paths(op, S, J, dS, n_ref, init=0, kid=KERNEL_CHOUDHURY):
         if init == 0:
             y = _valves.valve_init(kid, p, state, op[0])
         else:
-            # ramp towards op[0] in 4 steps, each larger than the slip jump
-            # and together larger than the band: the valve slips and moves
+            # ramp towards op[0] (PREROLL_STEPS): the valve slips and moves
             L = 2.0 * (s0 + J[i]) + 1.0
             x0 = op[0] - init * L
             _valves.valve_init(kid, p, state, x0)
-            for r in range(1, 4):
-                _valves.valve_step(kid, p, state, x0 + init * L * r / 4.0)
+            for r in range(1, PREROLL_STEPS):
+                _valves.valve_step(kid, p, state, x0 + init * L * r / PREROLL_STEPS)
             y = _valves.valve_step(kid, p, state, op[0])
         out[i, 0] = y
         for t in range(1, n):
@@ -281,31 +376,21 @@ def op_to_span(op: np.ndarray) -> tuple[np.ndarray, float, float]:
     return (op - c) * g + 50.0, c, g
 
 
-# --------------------------------------------------------------------------- helpers
-
-
 # --------------------------------------------------------------------------- result
 
 
 @dataclass(frozen=True)
-class HammersteinFit:
-    """Result of :func:`identify_hammerstein`.
+class HammersteinFit(FittedProcess):
+    """Result of :func:`identify_hammerstein`: the fitted process and its valve.
+
+    The linear part's fields (``K`` in PV units per % valve travel, ``tau``,
+    ``theta``, ``num``, ``den``, ``delay``, ``ts`` and ``process``) are those of
+    :class:`engine.linear_fit.FittedProcess`, in the loop's OP units.
 
     Attributes
     ----------
     S, J : float
         Stiction band (dead band + stick band) and slip jump, OP units (% of span).
-    K : float
-        Process static gain, PV units per % valve travel.
-    tau, theta : float
-        FOPDT time constant and dead time, seconds.
-    num, den : tuple of float
-        Discrete linear part ``z^-delay (num[0] + num[1] z^-1 ...) / (den[0] + den[1] z^-1)``
-        in the original sampling time (``DiscreteProcess(num, den, delay, ts)``).
-    delay : int
-        Dead time in samples of ts (>= 1: the sampled loop acts one sample later).
-    ts : float
-        Sampling time the process refers to, seconds.
     bias : float
         PV offset of the simulation (PV = process(valve(OP)) + bias).
     nrmse : float
@@ -324,13 +409,6 @@ class HammersteinFit:
 
     S: float
     J: float
-    K: float
-    tau: float
-    theta: float
-    num: tuple[float, ...]
-    den: tuple[float, ...]
-    delay: int
-    ts: float
     bias: float
     nrmse: float
     decimation: int
@@ -338,11 +416,6 @@ class HammersteinFit:
     J_grid: np.ndarray
     cost: np.ndarray
     pv_sim: np.ndarray
-
-    @property
-    def process(self) -> tuple[tuple[float, ...], tuple[float, ...], int, float]:
-        """``(num, den, delay, ts)`` for ``engine.simulate.DiscreteProcess``."""
-        return self.num, self.den, self.delay, self.ts
 
 
 # --------------------------------------------------------------------------- public
@@ -471,7 +544,8 @@ def _identify(op, pv, ts, S0, n_S, n_J, J_max_ratio, max_samples, search_samples
     if S0 is not None:
         S0 = S0 * g
     pv_m = np.where(np.isfinite(pv), pv, np.nan)[:n_est]
-    op_range = float(np.percentile(op_f, 99) - np.percentile(op_f, 1))
+    r_lo, r_hi = cfg.op_range_percentiles
+    op_range = float(np.percentile(op_f, r_hi) - np.percentile(op_f, r_lo))
     if op_range <= 0:
         raise InputError("op is constant: a stuck or manual loop carries no information on the valve")
 
@@ -485,12 +559,12 @@ def _identify(op, pv, ts, S0, n_S, n_J, J_max_ratio, max_samples, search_samples
     pvq = np.ascontiguousarray(pv_m[::q][-max_samples:])
     n = opq.size
     per_q = period / q if np.isfinite(period) else float("nan")
+    default_delay, tau_max = search_grids(n, per_q)
     if max_delay is None:
-        max_delay = int(np.clip(per_q / 3 if np.isfinite(per_q) else 20, 3, 40))
+        max_delay = default_delay
     delays = np.arange(1, max_delay + 1)
-    tau_max = min(n / 5.0, 5 * per_q if np.isfinite(per_q) else n / 5.0)
-    poles = tau_grid(tau_max, 10)
-    max_delay = int(min(max_delay, n // 10))
+    poles = tau_grid(tau_max, LINEAR_FIT.n_poles)
+    max_delay = int(min(max_delay, n // LINEAR_FIT.delay_record_divisor))
 
     if S0 is None or S0 <= 0:
         S_grid = op_range * np.geomspace(float(cfg.blind_band[0]), float(cfg.blind_band[1]), n_S)
@@ -503,9 +577,10 @@ def _identify(op, pv, ts, S0, n_S, n_J, J_max_ratio, max_samples, search_samples
         # narrows the PV-OP ellipse to a third of the band (measured on
         # bench/dev_friction.py). A limit cycle's OP travels at least the band
         # between reversals, so the grid reaches up to OP's swing.
-        op_swing = cfg.swing_share * float(np.percentile(op_f, 98) - np.percentile(op_f, 2))
+        w_lo, w_hi = cfg.swing_percentiles
+        op_swing = cfg.swing_share * float(np.percentile(op_f, w_hi) - np.percentile(op_f, w_lo))
         if op_swing > cfg.prior_band[1] * S0:
-            S_grid = np.geomspace(cfg.prior_band[0] * S0, op_swing, n_S + 4)
+            S_grid = np.geomspace(cfg.prior_band[0] * S0, op_swing, n_S + cfg.swing_points)
 
     # 1. global grid over (S, J) x a coarse grid of linear parts (pole, delay):
     #    the gain and bias are refitted by least squares for every candidate in
@@ -518,10 +593,11 @@ def _identify(op, pv, ts, S0, n_S, n_J, J_max_ratio, max_samples, search_samples
     if wide:
         # J from 0 to J_max_ratio * S for each S of the widened grid
         JJ = SS * np.linspace(0.0, J_max_ratio, n_J)[None, :]
-    p_coarse = tau_grid(tau_max, 5)
-    d_coarse = np.unique(np.round(np.geomspace(1, max_delay, 7)).astype(int))
+    p_coarse = tau_grid(tau_max, cfg.coarse_poles)
+    d_coarse = np.unique(np.round(np.geomspace(1, max_delay, cfg.coarse_delays)).astype(int))
     combos = [(i, int(d)) for i in range(p_coarse.size) for d in d_coarse]
-    rss, a_c, d_c = _grid_stage(opq, pvq, SS.ravel(), JJ.ravel(), p_coarse, combos, lo, kid=kid)
+    rss, a_c, d_c = _grid_stage(opq, pvq, SS.ravel(), JJ.ravel(), p_coarse, combos, lo, kid=kid,
+                                stride=cfg.row_stride)
     var = np.nanvar(pvq[lo:])
     m_lo = max(int(np.isfinite(pvq[lo:]).sum()), 1)
     cost = np.sqrt(rss / m_lo / max(var, 1e-300)).reshape(SS.shape)
@@ -533,30 +609,32 @@ def _identify(op, pv, ts, S0, n_S, n_J, J_max_ratio, max_samples, search_samples
     #    followed by the linear refit: the cost surface is rough (a slightly
     #    wrong band moves the valve at other samples), which defeats simplex
     #    search, so the refinement is a finer grid.
-    near = delays[np.abs(delays - int(d_c[ib])) <= max(2, int(d_c[ib]) // 2)]
+    near = delays[np.abs(delays - int(d_c[ib])) <= max(cfg.near_delay_min, int(d_c[ib]) // cfg.near_delay_divisor)]
     v_b = _valve_paths(opq, np.array([S_b]), np.array([J_b]), np.zeros(1), float(n), 0, kid)
     lin_b = fit_linear(v_b, pvq, 0, n, delays=near, poles=poles)
     a_b, d_b = lin_b.a, lin_b.d
     if refine:
-        dS = float(S_grid[1] - S_grid[0]) if S_grid.size > 1 else 0.1 * S_ref
-        dJ = float(J_grid[1] - J_grid[0]) if J_grid.size > 1 else 0.1 * S_ref
+        dS = float(S_grid[1] - S_grid[0]) if S_grid.size > 1 else cfg.single_point_step * S_ref
+        dJ = float(J_grid[1] - J_grid[0]) if J_grid.size > 1 else cfg.single_point_step * S_ref
         if wide:
             # the grid step around the winner (the widened grid is log-spaced)
             dS = S_b * (float(S_grid[1] / S_grid[0]) - 1.0)
             dJ = S_b * J_max_ratio / max(n_J - 1, 1)
-        lo_z = max(0, n - int(1.5 * search_samples))
-        for _ in range(2):
-            dS, dJ = dS / 3.0, dJ / 3.0
-            s_z = S_b + dS * np.arange(-3, 4)
-            j_z = J_b + dJ * np.arange(-3, 4)
+        lo_z = max(0, n - int(cfg.zoom_window * search_samples))
+        steps = np.arange(-cfg.zoom_half, cfg.zoom_half + 1)
+        for _ in range(cfg.zoom_rounds):
+            dS, dJ = dS / cfg.zoom_shrink, dJ / cfg.zoom_shrink
+            s_z = S_b + dS * steps
+            j_z = J_b + dJ * steps
             s_z, j_z = s_z[s_z > 0], j_z[j_z >= 0]
             Sz, Jz = np.meshgrid(s_z, j_z, indexing="ij")
-            p_z, c_z = _local_combos(a_b, d_b, cfg.zoom_pole_power)
-            rz, _, _ = _grid_stage(opq, pvq, Sz.ravel(), Jz.ravel(), p_z, c_z, lo_z, kid=kid)
+            p_z, c_z = _local_combos(a_b, d_b, cfg.zoom_pole_power, cfg.max_pole)
+            rz, _, _ = _grid_stage(opq, pvq, Sz.ravel(), Jz.ravel(), p_z, c_z, lo_z, kid=kid,
+                                   stride=cfg.row_stride)
             k = int(np.argmin(rz))
             S_b, J_b = float(Sz.ravel()[k]), float(Jz.ravel()[k])
             v_b = _valve_paths(opq, np.array([S_b]), np.array([J_b]), np.zeros(1), float(n), 0, kid)
-            lin_z = fit_linear(v_b, pvq, 0, n, delays=delays[np.abs(delays - d_b) <= 1],
+            lin_z = fit_linear(v_b, pvq, 0, n, delays=delays[np.abs(delays - d_b) <= cfg.zoom_delays],
                                poles=poles)
             a_b, d_b = lin_z.a, lin_z.d
 
@@ -571,23 +649,25 @@ def _identify(op, pv, ts, S0, n_S, n_J, J_max_ratio, max_samples, search_samples
             S_ref = S_b
         lo_a = _burn_in(opq, S_b, J_b, kid)
         v_a = _valve_paths(opq, np.array([S_b]), np.array([J_b]), np.zeros(1), float(n - 1), 0, kid)
-        lin_a = fit_linear(v_a, pvq, lo_a, n, delays=delays[np.abs(delays - d_b) <= 2], poles=poles)
+        lin_a = fit_linear(v_a, pvq, lo_a, n, delays=delays[np.abs(delays - d_b) <= cfg.start_delays],
+                           poles=poles)
         lo_0 = _burn_in(opq, S_ref, 0.0, kid)
         v_0 = _valve_paths(opq, np.array([S_ref]), np.zeros(1), np.zeros(1), float(n - 1), 0, kid)
         # every other row: this fit only seeds the (S, J) grid
         lin_0 = fit_linear(v_0, pvq, lo_0, n, delays=delays, poles=poles, nb=2,
-                           opp=OPPOSITE_TAP_GAIN, stride=2)
+                           opp=OPPOSITE_TAP_GAIN, stride=cfg.seed_stride)
         # a third start: the linear part of a half-band jump (J = S/2), fitted
         # over every delay -- where both other starts settle on a long dead time
         # that a wrong jump buys (measured on noisy slow loops: J read ~0)
-        lo_h = _burn_in(opq, S_ref, 0.5 * S_ref, kid)
-        v_h = _valve_paths(opq, np.array([S_ref]), np.array([0.5 * S_ref]), np.zeros(1), float(n - 1), 0, kid)
-        lin_h = fit_linear(v_h, pvq, lo_h, n, delays=delays, poles=poles, stride=2)
+        J_h = cfg.half_jump * S_ref
+        lo_h = _burn_in(opq, S_ref, J_h, kid)
+        v_h = _valve_paths(opq, np.array([S_ref]), np.array([J_h]), np.zeros(1), float(n - 1), 0, kid)
+        lin_h = fit_linear(v_h, pvq, lo_h, n, delays=delays, poles=poles, stride=cfg.seed_stride)
         # a fourth: the linear part of OP itself (no valve), where every valve
         # start above freezes or lags the valve into a wrong pole (measured: the
         # thesis loop with J = S, whose limit cycle OP barely passes the band)
         lin_l = fit_linear(opq[None, :], pvq, 0, n, delays=delays, poles=poles, nb=2,
-                           opp=OPPOSITE_TAP_GAIN, stride=2)
+                           opp=OPPOSITE_TAP_GAIN, stride=cfg.seed_stride)
         # J and the linear part trade off (a larger jump with a smaller gain):
         # two rounds, each a J grid with the linear part fixed, then refitted
         # The prior band is an estimate (an ellipse or cluster fit, thesis
@@ -596,32 +676,37 @@ def _identify(op, pv, ts, S0, n_S, n_J, J_max_ratio, max_samples, search_samples
         # band of +-S_SPAN around the prior, coarse then fine.
         lin_c, J_c, S_c, lin_r = None, 0.0, S_ref, lin_0
         # the coarse joint grid and its valve paths are the same in both rounds
-        S2, J2 = np.meshgrid(S_ref * (1.0 + S_SPAN * np.linspace(-1.0, 1.0, 9)),
-                             S_ref * np.linspace(0.0, J_max_ratio, 16), indexing="ij")
+        S2, J2 = np.meshgrid(S_ref * (1.0 + S_SPAN * np.linspace(-1.0, 1.0, cfg.joint_S_points)),
+                             S_ref * np.linspace(0.0, J_max_ratio, cfg.joint_J_points), indexing="ij")
         Sc, Jc = S2.ravel(), J2.ravel()
         Vc = _valve_paths(opq, Sc, Jc, np.zeros(Sc.size), float(n - 1), 0, kid)
-        for k in range(2):
-            if k and lin_r.d == lin_0.d and abs(np.log(lin_r.a / lin_0.a)) < 0.1:
+        s_div, s_n = cfg.joint_fine_S
+        j_step, j_w, j_n = cfg.joint_fine_J
+        for k in range(cfg.joint_rounds):
+            if k and lin_r.d == lin_0.d and abs(np.log(lin_r.a / lin_0.a)) < cfg.settled_log_pole:
                 break  # the linear part did not move: the J grid would not either
-            r = _candidate_rss(opq, pvq, Sc, Jc, lin_r.a, lin_r.d, lo_0, V=Vc, kid=kid)
+            r = _candidate_rss(opq, pvq, Sc, Jc, lin_r.a, lin_r.d, lo_0, V=Vc, kid=kid,
+                               stride=cfg.row_stride)
             if k == 0:
                 # the J = 0 linear part is biased by the missing jump; the
                 # first route's (fitted with its J) is the other start
                 for lin_s in (lin_a, lin_h, lin_l):
-                    r_s = _candidate_rss(opq, pvq, Sc, Jc, lin_s.a, lin_s.d, lo_0, V=Vc, kid=kid)
+                    r_s = _candidate_rss(opq, pvq, Sc, Jc, lin_s.a, lin_s.d, lo_0, V=Vc, kid=kid,
+                                         stride=cfg.row_stride)
                     if r_s.min() < r.min():
                         r, lin_r = r_s, replace(lin_r, a=lin_s.a, d=lin_s.d)
             i_r = int(np.argmin(r))
             S_r, J_r = float(Sc[i_r]), float(Jc[i_r])
-            Sg, Jg = np.meshgrid(S_r + S_ref * S_SPAN / 8.0 * np.linspace(-1.0, 1.0, 5),
-                                 np.maximum(J_r + 0.1 * S_ref * np.linspace(-0.8, 0.8, 9), 0.0),
+            Sg, Jg = np.meshgrid(S_r + S_ref * S_SPAN / s_div * np.linspace(-1.0, 1.0, s_n),
+                                 np.maximum(J_r + j_step * S_ref * np.linspace(-j_w, j_w, j_n), 0.0),
                                  indexing="ij")
-            r = _candidate_rss(opq, pvq, Sg.ravel(), Jg.ravel(), lin_r.a, lin_r.d, lo_0, kid=kid)
+            r = _candidate_rss(opq, pvq, Sg.ravel(), Jg.ravel(), lin_r.a, lin_r.d, lo_0, kid=kid,
+                               stride=cfg.row_stride)
             i_r = int(np.argmin(r))
             S_r, J_r = float(Sg.ravel()[i_r]), float(Jg.ravel()[i_r])
             lo_c = _burn_in(opq, S_r, J_r, kid)
             v_c = _valve_paths(opq, np.array([S_r]), np.array([J_r]), np.zeros(1), float(n - 1), 0, kid)
-            lin_r = fit_linear(v_c, pvq, lo_c, n, delays=delays[np.abs(delays - lin_r.d) <= 3],
+            lin_r = fit_linear(v_c, pvq, lo_c, n, delays=delays[np.abs(delays - lin_r.d) <= cfg.joint_refit_delays],
                                poles=poles, nb=2, opp=OPPOSITE_TAP_GAIN)
             if lin_c is None or lin_r.rss / max(lin_r.n_used, 1) < lin_c.rss / max(lin_c.n_used, 1):
                 lin_c, J_c, S_c = lin_r, J_r, S_r
@@ -705,10 +790,10 @@ def valve_burn_in(op: np.ndarray, S: float, J: float, dS: float = 0.0,
     # the reference path starts where engine.valves starts a valve (at rest
     # where OP is): a valve stuck just after moving may never slip again on
     # an OP cycle that barely spans the band (a frozen path that fits nothing)
-    m = int(min(400, n // 4))
+    m = int(min(BURN_IN_MIRROR, n // BURN_IN_MIRROR_DIVISOR))
     s0 = max(S - 0.5 * dS, 0.0)
     L = 2.0 * (s0 + J) + 1.0
-    rows = [op[0] - d * L + d * L * np.arange(5) / 4.0 for d in (1.0, -1.0)]
+    rows = [op[0] - d * L + d * L * np.arange(PREROLL_STEPS + 1) / PREROLL_STEPS for d in (1.0, -1.0)]
     if m > 2:
         mirror = op[m:0:-1]
         rows += [np.r_[np.clip(mirror + shift, 0.0, 100.0), op[0]] for shift in (0.0, S, -S)]
@@ -726,20 +811,21 @@ def _burn_in(opq: np.ndarray, S: float, J: float, kid: int = KERNEL_CHOUDHURY) -
     return valve_burn_in(opq, S, J, kid=kid)[1]
 
 
-def _candidate_rss(opq, pvq, S, J, a, d, lo, nb=2, opp=OPPOSITE_TAP_GAIN, V=None, kid=KERNEL_CHOUDHURY):
+def _candidate_rss(opq, pvq, S, J, a, d, lo, nb=2, opp=OPPOSITE_TAP_GAIN, V=None, kid=KERNEL_CHOUDHURY, *,
+                   stride):
     """Least-squares RSS of every (S, J) candidate with the linear part (a, d) fixed.
 
-    ``V``: the candidates' valve paths when already at hand.
+    ``V``: the candidates' valve paths when already at hand; ``stride``: every
+    stride-th row in the normal equations (``IdentifyConfig.row_stride``).
     """
     n = opq.size
     if V is None:
         V = _valve_paths(opq, S, J, np.zeros(S.size), float(n - 1), 0, kid)
     Fb = lowpass_bank(V, np.array([a]))[0]
-    # every other row: neighbouring rows are nearly redundant (as in _grid_stage)
-    return batch_gain_rss(Fb, pvq, int(d), nb, int(lo) + int(d) + nb, n, 2, float(opp))
+    return batch_gain_rss(Fb, pvq, int(d), nb, int(lo) + int(d) + nb, n, int(stride), float(opp))
 
 
-def _grid_stage(opq, pvq, S, J, poles, combos, lo, nb=1, kid=KERNEL_CHOUDHURY):
+def _grid_stage(opq, pvq, S, J, poles, combos, lo, nb=1, kid=KERNEL_CHOUDHURY, *, stride):
     """Least-squares RSS of every (S, J) candidate, best over linear parts ``combos``.
 
     combos is a sequence of (pole index, delay); the valve paths and the
@@ -755,7 +841,7 @@ def _grid_stage(opq, pvq, S, J, poles, combos, lo, nb=1, kid=KERNEL_CHOUDHURY):
     dmax = max(int(d) for _, d in combos)
     start = lo + dmax + nb
     for ia, d in combos:
-        r = batch_gain_rss(Fb[ia], pvq, int(d), nb, start, n, 2)
+        r = batch_gain_rss(Fb[ia], pvq, int(d), nb, start, n, int(stride))
         better = r < best
         best[better] = r[better]
         a_b[better] = poles[ia]
@@ -763,9 +849,9 @@ def _grid_stage(opq, pvq, S, J, poles, combos, lo, nb=1, kid=KERNEL_CHOUDHURY):
     return best, a_b, d_b
 
 
-def _local_combos(a0, d0, a_pow):
-    """Poles a0, a0**a_pow, a0**(1/a_pow) at d0, and a0 at d0 - 1, d0 + 1."""
-    poles = np.clip(np.array([a0, a0 ** a_pow, a0 ** (1.0 / a_pow)]), 0.0, 0.9999)
+def _local_combos(a0, d0, a_pow, max_pole):
+    """Poles a0, a0**a_pow, a0**(1/a_pow) at d0 (below max_pole), and a0 at d0 - 1, d0 + 1."""
+    poles = np.clip(np.array([a0, a0 ** a_pow, a0 ** (1.0 / a_pow)]), 0.0, max_pole)
     combos = [(0, d0), (1, d0), (2, d0), (0, d0 + 1)]
     if d0 > 1:
         combos.append((0, d0 - 1))

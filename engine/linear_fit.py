@@ -18,6 +18,8 @@ simulate_linear  -- a fit's simulated output over the whole record
 lowpass_bank     -- unit-gain first-order lags of a bank of poles (compiled)
 batch_gain_rss   -- RSS of the gain-and-bias fit of many candidate inputs (compiled)
 tau_grid         -- the poles of log-spaced time constants
+search_grids     -- the default largest dead time and longest time constant of a record
+LinearFitConfig  -- the search's settings, each with its reason
 decimation_factor -- how many samples to merge, as far as the cycle's period allows
 FittedProcess    -- a fit as a sampled process at the loop's own sampling time
 fit_process      -- LinearFit on a decimated grid -> FittedProcess
@@ -41,12 +43,15 @@ from engine.simulate import DiscreteProcess
 
 __all__ = [
     "FittedProcess",
+    "LINEAR_FIT",
     "LinearFit",
+    "LinearFitConfig",
     "batch_gain_rss",
     "decimation_factor",
     "fit_linear",
     "fit_process",
     "lowpass_bank",
+    "search_grids",
     "simulate_linear",
     "simulate_process",
     "tau_grid",
@@ -59,6 +64,67 @@ NO_OPPOSITE_TAPS = 1e300
 #: Shortest time constant of :func:`tau_grid`, samples: a lag of 0.3 sample
 #: has a pole of 0.04, already indistinguishable from a pure gain.
 TAU_MIN_SAMPLES = 0.3
+
+
+@dataclass(frozen=True)
+class LinearFitConfig:
+    """Search settings of :func:`fit_linear` and the grids of :func:`search_grids`.
+
+    None of these was tuned: each is kept from the first implementation
+    (identify 7070222, model_check 613679e / 70dd0a9), where the figures of
+    bench_isdb and bench_model_check were measured with them.
+
+    Attributes
+    ----------
+    coarse_above, coarse_delays : int
+        With more than ``coarse_above`` (12) delays, ``coarse_delays`` (10)
+        log-spaced ones are tried first, then every delay near the best: the
+        cost is smooth in the delay at that scale, and long delay grids of
+        slow loops cost a fit each.
+    near_delay_min, near_delay_divisor : int
+        "Near" is within ``max(near_delay_min, d // near_delay_divisor)``
+        (2, 4) of the coarse best d: the coarse grid's spacing at d.
+    near_poles : int
+        Poles either side of the coarse best one refitted with the near
+        delays, and the bracket of Brent's search (1: the grid neighbours).
+    brent_xatol : float
+        Brent's tolerance on log(tau) (0.02: 2 % of the time constant, far
+        below what a noisy record resolves).
+    delay_period_divisor, delay_min, delay_max, delay_without_period : float, int, int, int
+        Default largest dead time searched: a third of the dominant period
+        (3.0), clipped to 3..40 samples; 20 where no period is found. A dead
+        time longer than a third of the cycle would leave no room for the
+        valve's own lag in a limit cycle.
+    tau_record_divisor, tau_periods : float
+        Longest time constant of the pole grid: a fifth of the record (5.0:
+        five time constants must fit in it to tell a lag from a drift) and at
+        most five periods (5.0) of the cycle.
+    n_poles : int
+        Poles of the grid (10, log-spaced from TAU_MIN_SAMPLES): Brent refines
+        between neighbours.
+    delay_record_divisor : int
+        No dead time longer than a tenth of the fitted samples (10): the fit
+        must see many valve moves and their responses.
+    """
+
+    coarse_above: int = 12
+    coarse_delays: int = 10
+    near_delay_min: int = 2
+    near_delay_divisor: int = 4
+    near_poles: int = 1
+    brent_xatol: float = 0.02
+    delay_period_divisor: float = 3.0
+    delay_min: int = 3
+    delay_max: int = 40
+    delay_without_period: int = 20
+    tau_record_divisor: float = 5.0
+    tau_periods: float = 5.0
+    n_poles: int = 10
+    delay_record_divisor: int = 10
+
+
+#: The settings every caller uses.
+LINEAR_FIT = LinearFitConfig()
 
 
 @numba.njit(cache=True)
@@ -82,6 +148,23 @@ def lowpass_bank(X, a):
 
 
 @numba.njit(cache=True)
+def _regressors(F, Z, t, d, nb, r):
+    """Row t of the regression of :func:`_gram` into r: nb taps of each column
+    of F at lags ``d .. d + nb - 1`` (clamped at the first sample), then Z's column t."""
+    c = 0
+    for i in range(F.shape[0]):
+        for j in range(nb):
+            tt = t - d - j
+            if tt < 0:
+                tt = 0
+            r[c] = F[i, tt]
+            c += 1
+    for i in range(Z.shape[0]):
+        r[c] = Z[i, t]
+        c += 1
+
+
+@numba.njit(cache=True)
 def _gram(F, Z, y, d, nb, lo, hi, stride=1):
     """Normal equations of ``y[t] ~ sum_j F[:, t-d-j] + Z[:, t] + 1`` on [lo, hi).
 
@@ -97,20 +180,10 @@ def _gram(F, Z, y, d, nb, lo, hi, stride=1):
         yy = _gram_one(F[0], y, d, nb, lo, hi, stride, G, b)
         return G, b, yy
     r = np.empty(q)
+    r[q - 1] = 1.0
     yy = 0.0
     for t in range(lo, hi, stride):
-        c = 0
-        for i in range(m):
-            for j in range(nb):
-                tt = t - d - j
-                if tt < 0:
-                    tt = 0
-                r[c] = F[i, tt]
-                c += 1
-        for i in range(p):
-            r[c] = Z[i, t]
-            c += 1
-        r[c] = 1.0
+        _regressors(F, Z, t, d, nb, r)
         yt = y[t]
         if yt != yt:  # NaN: a gap in PV carries no information
             continue
@@ -128,25 +201,16 @@ def _gram(F, Z, y, d, nb, lo, hi, stride=1):
 @numba.njit(cache=True)
 def _design_apply(F, Z, coef, d, nb):
     """Evaluate ``sum coef * regressors`` over the whole record (see _gram)."""
-    m = F.shape[0]
-    p = Z.shape[0]
+    q = F.shape[0] * nb + Z.shape[0]
     n = F.shape[1]
     out = np.empty(n)
+    r = np.empty(q)
     for t in range(n):
+        _regressors(F, Z, t, d, nb, r)
         acc = 0.0
-        c = 0
-        for i in range(m):
-            for j in range(nb):
-                tt = t - d - j
-                if tt < 0:
-                    tt = 0
-                acc += coef[c] * F[i, tt]
-                c += 1
-        for i in range(p):
-            acc += coef[c] * Z[i, t]
-            c += 1
-        acc += coef[c]
-        out[t] = acc
+        for c in range(q):
+            acc += coef[c] * r[c]
+        out[t] = acc + coef[q]
     return out
 
 
@@ -277,6 +341,23 @@ def tau_grid(tau_max_samples: float, n_grid: int) -> np.ndarray:
     return np.exp(-1.0 / tau)
 
 
+def search_grids(n: int, period_samples: float,
+                 config: LinearFitConfig = LINEAR_FIT) -> tuple[int, float]:
+    """The default largest dead time and the longest time constant searched, samples.
+
+    For a record of n samples with dominant period ``period_samples`` (NaN:
+    none): see :class:`LinearFitConfig`; the pole grid is
+    ``tau_grid(tau_max, config.n_poles)``.
+    """
+    c = config
+    per = period_samples
+    max_delay = int(np.clip(per / c.delay_period_divisor if np.isfinite(per) else c.delay_without_period,
+                            c.delay_min, c.delay_max))
+    tau_max = min(n / c.tau_record_divisor,
+                  c.tau_periods * per if np.isfinite(per) else n / c.tau_record_divisor)
+    return max_delay, tau_max
+
+
 @dataclass(frozen=True)
 class LinearFit:
     """Output-error fit of the linear part (see :func:`fit_linear`).
@@ -312,7 +393,8 @@ class LinearFit:
 def fit_linear(V: np.ndarray, y: np.ndarray, lo: int, hi: int, *,
                Z: np.ndarray | None = None, delays: np.ndarray, poles: np.ndarray,
                nb: int = 1, integrating: bool = False, refine: bool = True,
-               stride: int = 1, opp: float = NO_OPPOSITE_TAPS) -> LinearFit:
+               stride: int = 1, opp: float = NO_OPPOSITE_TAPS,
+               config: LinearFitConfig = LINEAR_FIT) -> LinearFit:
     """Output-error least-squares fit of the linear part on samples [lo, hi).
 
     ``pv[t] ~ sum_i sum_j b_ij F_a(V_i)[t-d-j] + Z[:, t] . g + c`` with F_a the
@@ -334,14 +416,15 @@ def fit_linear(V: np.ndarray, y: np.ndarray, lo: int, hi: int, *,
         F = _running_sum(V, lo)[None]
         fit = _best_over(F, np.array([1.0]), Zi, y, lo, hi, delays, nb, True, stride, opp)
         return LinearFit(fit.a, fit.d, fit.nb, fit.coef, fit.rss, fit.n_used, True, lo)
+    c = config
     F = lowpass_bank(np.ascontiguousarray(V), poles)
-    if delays.size > 12:
+    if delays.size > c.coarse_above:
         # coarse delays first, then every delay near the best
-        coarse = np.unique(np.round(np.geomspace(delays[0], delays[-1], 10)).astype(int))
+        coarse = np.unique(np.round(np.geomspace(delays[0], delays[-1], c.coarse_delays)).astype(int))
         b0 = _best_over(F, poles, Z, y, lo, hi, coarse, nb, False, stride, opp)
-        near = delays[np.abs(delays - b0.d) <= max(2, b0.d // 4)]
+        near = delays[np.abs(delays - b0.d) <= max(c.near_delay_min, b0.d // c.near_delay_divisor)]
         ia = int(np.argmin(np.abs(poles - b0.a)))
-        sel = np.arange(max(ia - 1, 0), min(ia + 2, poles.size))
+        sel = np.arange(max(ia - c.near_poles, 0), min(ia + c.near_poles + 1, poles.size))
         best = _best_over(F[sel], poles[sel], Z, y, lo, hi, near, nb, False, stride, opp)
         if b0.rss < best.rss:
             best = b0
@@ -352,8 +435,8 @@ def fit_linear(V: np.ndarray, y: np.ndarray, lo: int, hi: int, *,
     # Brent on log-tau between the grid neighbours of the best pole
     ia = int(np.argmin(np.abs(poles - best.a)))
     ltau = -1.0 / np.log(np.clip(poles, 1e-12, 1 - 1e-12))
-    lo_t = np.log(ltau[max(ia - 1, 0)])
-    hi_t = np.log(ltau[min(ia + 1, poles.size - 1)])
+    lo_t = np.log(ltau[max(ia - c.near_poles, 0)])
+    hi_t = np.log(ltau[min(ia + c.near_poles, poles.size - 1)])
     if hi_t - lo_t < 1e-6:
         return best
 
@@ -364,7 +447,7 @@ def fit_linear(V: np.ndarray, y: np.ndarray, lo: int, hi: int, *,
 
     from scipy import optimize
     res = optimize.minimize_scalar(cost, bounds=(lo_t, hi_t), method="bounded",
-                                   options={"xatol": 0.02})
+                                   options={"xatol": c.brent_xatol})
     if res.fun < best.rss:
         a = float(np.exp(-1.0 / np.exp(res.x)))
         Fa = lowpass_bank(np.ascontiguousarray(V), np.array([a]))

@@ -46,10 +46,9 @@ CAUSES            -- the seven cause names (CONTRACT section 4)
 
 References
 ----------
-Jelali, M. (2008). Estimation of valve stiction in control loops using separable
-least-squares and global search algorithms. J. Process Control 18, 632-642.
-Choudhury, M.A.A.S., Jain, M., Shah, S.L. (2008). Stiction - definition,
-modelling, detection and quantification. J. Process Control 18, 232-243.
+The separable least squares of Jelali (2008) and the valve of Choudhury et al.
+(2008): cited in full in engine.linear_fit and engine.identify, whose fits the
+check calls.
 Bristol, E.H. (1990). Swinging door trending: adaptive trend recording?
 ISA National Conference Proceedings, 749-754.
 Thornhill, N.F., Choudhury, M.A.A.S., Shah, S.L. (2004). The impact of
@@ -66,10 +65,12 @@ from engine.archive import ArchiveConfig, ArchiveFlags, detect_archive
 from engine.errors import InputError, InsufficientData
 from engine.identify import op_to_span, valve_burn_in
 from engine.linear_fit import (
+    LINEAR_FIT,
     LinearFit,
     decimation_factor,
     fit_linear,
     fit_process,
+    search_grids,
     simulate_linear,
     tau_grid,
 )
@@ -100,6 +101,12 @@ _EXTRA_PARAMS = {
     "historian_compression": 1,
     "stiction_drift": 1,
 }
+
+
+#: A simulated valve step larger than this (% of span) is a move: the valve
+#: kernel holds its position exactly while stuck, so any rounding-sized
+#: threshold separates rest from motion.
+_MOVING = 1e-9
 
 
 @dataclass(frozen=True)
@@ -148,9 +155,89 @@ class ModelCheckConfig:
         no measurement recorded, set in 70dd0a9).
     peak_band : float
         The residual's spectral peak is refined within ``1 -+ peak_band`` of
-        its Welch frequency on an 8-fold zero-padded periodogram (0.3: wider
+        its Welch frequency on a ``peak_pad``-fold zero-padded periodogram (0.3: wider
         than the Welch bin at the shortest segment, narrower than the next
         harmonic).
+
+    The search's grids and neighbourhoods below were none of them tuned:
+    each is kept from the commit that introduced it (named), with which the
+    bench_model_check and bench_isdb figures of the README were measured.
+
+    min_samples, min_fit_samples : int
+        Samples with finite OP and PV the check needs in the record (200) and
+        in its fit part (100): fewer carry too few valve moves for a baseline
+        and an extension to be told apart (613679e, 2e424d5).
+    max_fit_rows : int
+        Longest fit part whose every row enters the normal equations (3000);
+        longer ones use every stride-th row (the simulation still runs at every
+        sample): neighbouring rows are nearly redundant (324e4ad).
+    local_delays, wide_delays, integrating_delays : int
+        Delays within this many samples of the current model's are refitted by
+        the "local" (1), "wide" (3) and integrating (2) refits (613679e, 70dd0a9).
+    local_pole_powers, wide_pole_powers : tuple of float
+        Poles ``a ** p`` tried around the current pole by the local refit
+        ((1.0, 0.8, 1.25): a time constant 20-25 % either side) and the wide one
+        ((0.4 .. 2.5): 0.4 to 2.5 times it, the bias an extension's missing
+        effect leaves in the baseline's lag) (613679e, 70dd0a9).
+    max_pole : float
+        Poles are clipped below 1 at 0.99999 (a time constant of 10^5 samples:
+        still a lag, not an integrator) (613679e).
+    welch_segment : int
+        Welch segment of the residual spectrum (1024 samples; records shorter
+        than two segments use one segment of their own length) (613679e).
+    peak_prominence, max_peaks : float, int
+        The residual's peaks are those of at least 5 % of its largest peak's
+        power in prominence (0.05), the strongest 5 (613679e).
+    peak_pad : int
+        Zero padding of the periodogram a peak is refined on (8) (613679e).
+    harmonic_orders : int
+        A residual period within ``harmonic_tol`` of the limit cycle's period
+        times or divided by 1..3 (3) is the cycle's own: higher orders are
+        dense enough to match any period (70dd0a9).
+    min_slips, slip_window_divisor, slip_window_min : int, float, int
+        The slip-jump evidence averages the residual over a window from the
+        dead time on, an eighth of the period long (8.0), at least 3 samples,
+        after each of at least 3 slips (1b8bd94).
+    search_rounds, settled_log_pole : int, float
+        J (and the linear part) are searched in at most 2 rounds; a round
+        whose refit moved the pole by less than 0.1 in log and kept the delay
+        ends the search (the J grid would not move either) (8d096f8).
+    slip_j_fine : (float, float, int)
+        The fine J grid around the coarse best: ``J + step * S *
+        numpy.linspace(-w, w, n)`` with (step, w, n) = (0.1, 0.8, 9): 8 % of S
+        either side, finer than the coarse grid's 10 % (0b846e8).
+    drift_grid, drift_fine : (float, int), (float, int)
+        The drift of S over the record: ``S * linspace(-r, r, n)`` with (1.2,
+        9), 0 left out, then ``+- step * S`` in n points around the best with
+        (0.15, 5) (324e4ad).
+    load_peaks, min_load_period, load_record_divisor, loads_tried : int, float, float, int
+        Sinusoidal-load candidates: the 3 strongest residual peaks with periods
+        over 4 samples and under a third of the fit part (the fit must see three
+        cycles of it), the first 2 after sorting non-harmonics first (613679e, d56b40d).
+    load_freq_step, load_freq_steps : float, int
+        A load frequency is tried at ``f0 + k load_freq_step / n``, k = -2..2
+        (0.25 cycle over the record, 2): it must be right to a fraction of a
+        cycle over the held-out part (324e4ad).
+    load_share_band : float
+        The evidence's share of residual power within +-10 % (0.1) of the load
+        frequency (855d045).
+    min_corr_samples : int
+        The integrator's evidence correlation needs over 10 finite samples (613679e).
+    min_nonlinearity_samples, operating_percentiles : int, (float, float)
+        The characteristic's evidence needs 20 finite residual samples; the
+        operating range is between the 5th and 95th percentile of the valve
+        position (70dd0a9).
+    beta_grid, beta_fine, max_beta : tuple, tuple, float
+        The characteristic's shape is searched on beta_grid (-4 .. 4: a gain
+        ratio of up to e^4 = 55 across the span, past any installed valve's),
+        then at the best times beta_fine (0.7 .. 1.3), clipped to +-4.5 (70dd0a9).
+    drift_evidence_parts : int
+        The drift's evidence compares OP's oscillation in the first and last
+        third (3) of the fit part (9e6f657).
+    n_eff_min_samples, n_eff_lag_divisor, n_eff_max_lags, n_eff_floor : int, int, int, float
+        The effective sample count of the information criterion: residuals of
+        fewer than 20 samples are taken as independent; the Bartlett window
+        has min(n // 5, 200) lags; the count is at least 10 (1da1a91).
     """
 
     fit_fraction: float = 0.7
@@ -164,6 +251,46 @@ class ModelCheckConfig:
     slip_j_grid: tuple[float, float, int] = (0.1, 1.6, 16)
     min_operating_range: float = 20.0
     peak_band: float = 0.3
+    min_samples: int = 200
+    min_fit_samples: int = 100
+    max_fit_rows: int = 3000
+    local_delays: int = 1
+    wide_delays: int = 3
+    integrating_delays: int = 2
+    local_pole_powers: tuple[float, ...] = (1.0, 0.8, 1.25)
+    wide_pole_powers: tuple[float, ...] = (0.4, 0.6, 0.8, 1.0, 1.25, 1.6, 2.5)
+    max_pole: float = 0.99999
+    welch_segment: int = 1024
+    peak_prominence: float = 0.05
+    max_peaks: int = 5
+    peak_pad: int = 8
+    harmonic_orders: int = 3
+    min_slips: int = 3
+    slip_window_divisor: float = 8.0
+    slip_window_min: int = 3
+    search_rounds: int = 2
+    settled_log_pole: float = 0.1
+    slip_j_fine: tuple[float, float, int] = (0.1, 0.8, 9)
+    drift_grid: tuple[float, int] = (1.2, 9)
+    drift_fine: tuple[float, int] = (0.15, 5)
+    load_peaks: int = 3
+    min_load_period: float = 4.0
+    load_record_divisor: float = 3.0
+    loads_tried: int = 2
+    load_freq_step: float = 0.25
+    load_freq_steps: int = 2
+    load_share_band: float = 0.1
+    min_corr_samples: int = 10
+    min_nonlinearity_samples: int = 20
+    operating_percentiles: tuple[float, float] = (5.0, 95.0)
+    beta_grid: tuple[float, ...] = (-4.0, -2.5, -1.5, -0.75, 0.75, 1.5, 2.5, 4.0)
+    beta_fine: tuple[float, ...] = (0.7, 0.85, 1.15, 1.3)
+    max_beta: float = 4.5
+    drift_evidence_parts: int = 3
+    n_eff_min_samples: int = 20
+    n_eff_lag_divisor: int = 5
+    n_eff_max_lags: int = 200
+    n_eff_floor: float = 10.0
 
     def __post_init__(self) -> None:
         if not 0.3 <= self.fit_fraction <= 0.9:
@@ -355,7 +482,8 @@ class _Data:
     """The analysed record, split into fit, validation and test parts."""
 
     def __init__(self, op: np.ndarray, pv: np.ndarray, ts: float, split: Split,
-                 delays: np.ndarray, poles: np.ndarray, max_rows: int = 3000) -> None:
+                 delays: np.ndarray, poles: np.ndarray, cfg: ModelCheckConfig) -> None:
+        self.cfg = cfg
         self.op = op
         self.pv = pv
         self.ts = ts
@@ -370,7 +498,7 @@ class _Data:
         self.k = np.arange(self.n, dtype=float)
         # normal equations from every stride-th row where the period forbids
         # decimating further: the simulation still runs at every sample
-        self.stride = max(1, int(np.ceil(n_fit / max_rows)))
+        self.stride = max(1, int(np.ceil(n_fit / cfg.max_fit_rows)))
         self.valves: dict[tuple[float, float, float], tuple[np.ndarray, int]] = {}
         self.loads: dict[float, np.ndarray] = {}
         self.no_loads = np.zeros((0, self.n))
@@ -469,8 +597,9 @@ def _fit(spec: _Spec, data: _Data, *, search: str = "local", held: bool = True) 
     # an archive's stored points are exact samples of the true PV: with a
     # compression model the linear part is fitted on those points only
     y_fit = data.pv_archived if (spec.comp is not None and data.pv_archived is not None) else data.pv
+    cfg = data.cfg
     if spec.integrating:
-        delays = data.delays if search == "full" else data.delays[np.abs(data.delays - spec.d) <= 2]
+        delays = data.delays if search == "full" else data.delays[np.abs(data.delays - spec.d) <= cfg.integrating_delays]
         lin = fit_linear(V, y_fit, lo, data.n_fit, Z=Z, delays=delays, poles=data.poles,
                          integrating=True, nb=spec.nb, stride=data.stride)
     elif search == "fixed":
@@ -480,11 +609,11 @@ def _fit(spec: _Spec, data: _Data, *, search: str = "local", held: bool = True) 
         if search == "full":
             delays, poles = data.delays, data.poles
         elif search == "wide":
-            delays = data.delays[np.abs(data.delays - spec.d) <= 3]
-            poles = np.clip(spec.a ** np.array([0.4, 0.6, 0.8, 1.0, 1.25, 1.6, 2.5]), 0.0, 0.99999)
+            delays = data.delays[np.abs(data.delays - spec.d) <= cfg.wide_delays]
+            poles = np.clip(spec.a ** np.array(cfg.wide_pole_powers), 0.0, cfg.max_pole)
         else:
-            delays = data.delays[np.abs(data.delays - spec.d) <= 1]
-            poles = np.clip(spec.a ** np.array([1.0, 0.8, 1.25]), 0.0, 0.99999)
+            delays = data.delays[np.abs(data.delays - spec.d) <= cfg.local_delays]
+            poles = np.clip(spec.a ** np.array(cfg.local_pole_powers), 0.0, cfg.max_pole)
         lin = fit_linear(V, y_fit, lo, data.n_fit, Z=Z, delays=delays, poles=poles,
                          refine=(search in ("full", "wide")), nb=spec.nb, stride=data.stride)
     sim = simulate_linear(lin, V, Z)
@@ -501,37 +630,40 @@ def _fit(spec: _Spec, data: _Data, *, search: str = "local", held: bool = True) 
 # --------------------------------------------------------------------------- evidence
 
 
-def _spectrum(r: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray, tuple[float, ...]]:
+def _spectrum(r: np.ndarray, ts: float,
+              cfg: ModelCheckConfig) -> tuple[np.ndarray, np.ndarray, tuple[float, ...]]:
     """Periodogram of the residual (Welch, Hann) with its main peaks' periods (s)."""
     x = fill_gaps(r)
     from scipy import signal
     x = signal.detrend(x)
-    nper = int(min(x.size, 1024 if x.size >= 2048 else x.size))
+    seg = cfg.welch_segment
+    nper = int(min(x.size, seg if x.size >= 2 * seg else x.size))
     f, p = signal.welch(x, fs=1.0, nperseg=nper, detrend="constant")
     ok = f > 0
     f, p = f[ok], p[ok]
     if p.size < 3 or not np.any(p > 0):
         return ts / f, p, ()
-    pk, prop = signal.find_peaks(p, prominence=0.05 * p.max())
-    order = np.argsort(p[pk])[::-1][:5]
+    pk, prop = signal.find_peaks(p, prominence=cfg.peak_prominence * p.max())
+    order = np.argsort(p[pk])[::-1][: cfg.max_peaks]
     peaks = tuple(float(ts / f[pk[i]]) for i in order)
     return ts / f, p, peaks
 
 
-def _peak_frequency(r: np.ndarray, f0: float, band: float) -> float:
+def _peak_frequency(r: np.ndarray, f0: float, cfg: ModelCheckConfig) -> float:
     """Refine a spectral peak near f0 (cycles/sample) on a zero-padded periodogram."""
-    f = peak_frequency(r, (f0 * (1.0 - band), f0 * (1.0 + band)), pad=8)
+    band = cfg.peak_band
+    f = peak_frequency(r, (f0 * (1.0 - band), f0 * (1.0 + band)), pad=cfg.peak_pad)
     return f if np.isfinite(f) else f0
 
 
-def _harmonic_of(p: float, p_lc: float, tol: float) -> bool:
+def _harmonic_of(p: float, p_lc: float, cfg: ModelCheckConfig) -> bool:
     if not (np.isfinite(p) and np.isfinite(p_lc)) or p_lc <= 0:
         return False
     # the valve's limit cycle leaves residual at its period and its low
     # harmonics; higher orders are dense enough to match any period
     for r in (p_lc / p, p / p_lc):
         k = round(r)
-        if 1 <= k <= 3 and abs(r / k - 1.0) <= tol:
+        if 1 <= k <= cfg.harmonic_orders and abs(r / k - 1.0) <= cfg.harmonic_tol:
             return True
     return False
 
@@ -539,7 +671,7 @@ def _harmonic_of(p: float, p_lc: float, tol: float) -> bool:
 def _slips(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Samples where the simulated valve starts to move after rest, and the direction."""
     dv = np.diff(v)
-    moving = np.abs(dv) > 1e-9
+    moving = np.abs(dv) > _MOVING
     start = np.flatnonzero(moving[1:] & ~moving[:-1]) + 2
     return start, np.sign(dv[start - 1])
 
@@ -613,10 +745,13 @@ def _ext_slip_jump(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitt
     st, sg = _slips(cur.v)
     sg = sg[st < data.n_fit]
     st = st[st < data.n_fit]
+    cfg = ctx.cfg
     ev = ""
-    if st.size >= 3:
+    if st.size >= cfg.min_slips:
         K = float(cur.lin.coef[0])
-        w = np.arange(cur.spec.d, cur.spec.d + max(3, int(ctx.per / 8) if np.isfinite(ctx.per) else 3))
+        w_min = cfg.slip_window_min
+        w = np.arange(cur.spec.d, cur.spec.d + max(w_min, int(ctx.per / cfg.slip_window_divisor)
+                                                   if np.isfinite(ctx.per) else w_min))
         idx = np.clip(st[:, None] + w[None, :], 0, data.n_fit - 1)
         lead = np.nanmean(r[idx] * (sg * np.sign(K or 1.0))[:, None])
         ev = (f"after the {st.size} valve slips of the J=0 simulation the measured PV runs "
@@ -628,25 +763,26 @@ def _ext_slip_jump(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitt
     # rounds of a J grid with the linear part fixed, each refitted in full
     base = cur.spec
     out = None
-    for _ in range(2):
-        grid = S * np.linspace(*ctx.cfg.slip_j_grid)
+    step, w_fine, n_fine = cfg.slip_j_fine
+    for _ in range(cfg.search_rounds):
+        grid = S * np.linspace(*cfg.slip_j_grid)
         cands = [replace(base, J=float(j)) for j in grid]
         best = _best(cands[0], cands[1:], data)
-        fine = best.spec.J + 0.1 * S * np.linspace(-0.8, 0.8, 9)
+        fine = best.spec.J + step * S * np.linspace(-w_fine, w_fine, n_fine)
         best = _best_of([replace(base, J=float(j)) for j in fine if j > 0], data) or best
         full = _fit(best.spec, data, search="full")
         if out is None or full.rss_fit < out.rss_fit:
             out = full
-        if full.spec.d == base.d and abs(np.log(full.spec.a / base.a)) < 0.1:
+        if full.spec.d == base.d and abs(np.log(full.spec.a / base.a)) < cfg.settled_log_pole:
             break  # the linear part did not move: the J grid would not either
         base = replace(cur.spec, a=full.spec.a, d=full.spec.d)
     assert out is not None  # the loop ran at least once
     # the band is a prior (an ellipse or cluster estimate) and with J > 0 the
     # fit is very sensitive to it (a band a few per cent too wide freezes the
     # valve on cycles that barely pass it): try it either side at the chosen J
-    alt = _best_of([replace(out.spec, S=float(S * f)) for f in ctx.cfg.slip_band_factors], data)
+    alt = _best_of([replace(out.spec, S=float(S * f)) for f in cfg.slip_band_factors], data)
     if alt is not None and alt.rss_fit < out.rss_fit:
-        fine = alt.spec.J + 0.1 * S * np.linspace(-0.8, 0.8, 9)
+        fine = alt.spec.J + step * S * np.linspace(-w_fine, w_fine, n_fine)
         alt = _best_of([replace(alt.spec, J=float(j)) for j in fine if j > 0], data) or alt
         full = _fit(alt.spec, data, search="full")
         if full.rss_fit < out.rss_fit:
@@ -658,18 +794,20 @@ def _ext_drift(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] 
     if cur.spec.dS != 0 or cur.spec.S <= 0:
         return None
     op = data.op[: data.n_fit]
-    th = op.size // 3
+    th = op.size // ctx.cfg.drift_evidence_parts
     from scipy import signal
     a1 = float(np.nanstd(signal.detrend(op[:th])))
     a3 = float(np.nanstd(signal.detrend(op[-th:])))
     ev = (f"the OP oscillation changes over the fit part: std {_fmt(a1 / ctx.g)} in its first third, "
           f"{_fmt(a3 / ctx.g)} in the last")
     S = cur.spec.S
-    grid = S * np.linspace(-1.2, 1.2, 9)
+    reach, n_grid = ctx.cfg.drift_grid
+    grid = S * np.linspace(-reach, reach, n_grid)
     grid = grid[grid != 0]
     cands = [replace(cur.spec, dS=float(x)) for x in grid]
     best = _best(cands[0], cands[1:], data)
-    fine = best.spec.dS + S * 0.15 * np.linspace(-1, 1, 5)
+    step, n_fine = ctx.cfg.drift_fine
+    fine = best.spec.dS + S * step * np.linspace(-1, 1, n_fine)
     best = _best_of([replace(cur.spec, dS=float(x)) for x in fine], data) or best
     return ev, _fit(best.spec, data, search="full")
 
@@ -677,27 +815,29 @@ def _ext_drift(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] 
 def _ext_disturbance(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] | None:
     if cur.spec.f_dist is not None:
         return None
+    cfg = ctx.cfg
     r = (data.pv - cur.sim)[: data.n_fit]
-    _, p, peaks = _spectrum(r, 1.0)
+    _, p, peaks = _spectrum(r, 1.0, cfg)
     if not peaks:
         return None
     # the limit cycle is the simulation's own oscillation (the measured PV may
     # be dominated by the very load being looked for)
     p_lc = dominant_period(cur.sim[: data.n_fit])
-    tol = ctx.cfg.harmonic_tol
-    cand = [pk for pk in peaks[:3] if 4.0 < pk < data.n_fit / 3]
+    cand = [pk for pk in peaks[: cfg.load_peaks]
+            if cfg.min_load_period < pk < data.n_fit / cfg.load_record_divisor]
     if not cand:
         return None
     # peaks unrelated to the simulated oscillation first; a harmonic one is
     # still tried (a load can drive the loop at its own period), and the
     # validation gain decides
-    cand.sort(key=lambda pk: _harmonic_of(pk, p_lc, tol))
+    cand.sort(key=lambda pk: _harmonic_of(pk, p_lc, cfg))
     ts = data.ts
     best = None
-    for P in cand[:2]:
-        f0 = _peak_frequency(r, 1.0 / P, ctx.cfg.peak_band)
+    k_f = cfg.load_freq_steps
+    for P in cand[: cfg.loads_tried]:
+        f0 = _peak_frequency(r, 1.0 / P, cfg)
         # the frequency must be right to a fraction of a cycle over the held-out part
-        fs = f0 + (0.25 / data.n) * np.arange(-2, 3)
+        fs = f0 + (cfg.load_freq_step / data.n) * np.arange(-k_f, k_f + 1)
         b = _best_of([replace(cur.spec, f_dist=float(f)) for f in fs if f > 0], data)
         if b is not None and (best is None or b.rss_fit < best.rss_fit):
             best = b
@@ -707,12 +847,12 @@ def _ext_disturbance(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fi
     # share of the residual's power within +-10 % of the peak frequency
     from scipy import signal
     fr, pr = signal.periodogram(signal.detrend(fill_gaps(r)), fs=1.0)
-    band = (fr > 0.9 * f0) & (fr < 1.1 * f0)
+    band = (fr > (1.0 - cfg.load_share_band) * f0) & (fr < (1.0 + cfg.load_share_band) * f0)
     share = float(pr[band].sum() / pr.sum()) if pr.sum() > 0 else 0.0
     ev = (f"residual has a {_fmt(ts / f0)} s peak ({100 * share:.0f} % of its power) that the valve "
           "model driven by the measured OP does not produce")
     if np.isfinite(p_lc):
-        if _harmonic_of(1.0 / f0, p_lc, tol):
+        if _harmonic_of(1.0 / f0, p_lc, cfg):
             ev += (f"; the simulation swings at {_fmt(p_lc * ts)} s as well: the controller follows a "
                    "load rather than the valve making the cycle")
         else:
@@ -727,7 +867,7 @@ def _ext_integrating(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fi
     v = cur.v[: data.n_fit]
     iv = np.cumsum(v - np.mean(v))
     ok = np.isfinite(r)
-    c = float(np.corrcoef(r[ok], iv[ok])[0, 1]) if ok.sum() > 10 and np.std(iv) > 0 else 0.0
+    c = float(np.corrcoef(r[ok], iv[ok])[0, 1]) if ok.sum() > ctx.cfg.min_corr_samples and np.std(iv) > 0 else 0.0
     ev = (f"the residual follows the running integral of the valve position (r = {_fmt(abs(c))}): "
           "PV keeps moving while the valve rests off its mean")
     f = _fit(replace(cur.spec, integrating=True), data, search="full")
@@ -740,22 +880,23 @@ def _ext_nonlinearity(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _F
     r = (data.pv - cur.sim)[: data.n_fit]
     v = cur.v[: data.n_fit]
     ok = np.isfinite(r)
-    if np.ptp(v) <= 0 or ok.sum() < 20:
+    cfg = ctx.cfg
+    if np.ptp(v) <= 0 or ok.sum() < cfg.min_nonlinearity_samples:
         return None
     X = np.vstack([np.ones(ok.sum()), v[ok], v[ok] ** 2]).T
     beta, *_ = np.linalg.lstsq(X, r[ok], rcond=None)
     r2 = 1 - np.var(r[ok] - X @ beta) / (np.var(r[ok]) or 1.0)
-    lo, hi = np.percentile(v, [5, 95])
-    if hi - lo < ctx.cfg.min_operating_range:
+    lo, hi = np.percentile(v, list(cfg.operating_percentiles))
+    if hi - lo < cfg.min_operating_range:
         # over a narrow operating range any characteristic is locally linear
         return None
     g = ctx.g
     ev = (f"the residual depends on the operating point: a quadratic in the valve position "
           f"({_fmt(lo / g)} to {_fmt(hi / g)}) explains {100 * r2:.0f} % of it")
-    betas = np.array([-4.0, -2.5, -1.5, -0.75, 0.75, 1.5, 2.5, 4.0])
+    betas = np.array(cfg.beta_grid)
     cands = [replace(cur.spec, beta=float(b)) for b in betas]
     best = _best(cands[0], cands[1:], data)
-    fine = np.clip(best.spec.beta * np.array([0.7, 0.85, 1.15, 1.3]), -4.5, 4.5)
+    fine = np.clip(best.spec.beta * np.array(cfg.beta_fine), -cfg.max_beta, cfg.max_beta)
     best = _best_of([best.spec] + [replace(cur.spec, beta=float(b)) for b in fine], data) or best
     return ev, _fit(best.spec, data, search="full")
 
@@ -819,7 +960,7 @@ def _extension_sentence(cause: str, spec: _Spec, before: float, after: float, ts
     return f"{what}, test NRMSE {before:.2f} -> {after:.2f}"
 
 
-def _n_eff(r: np.ndarray) -> float:
+def _n_eff(r: np.ndarray, cfg: ModelCheckConfig) -> float:
     """Effective number of independent samples of a residual.
 
     ``n / (1 + 2 sum_k (1 - k/M) rho_k)`` with a Bartlett window of M lags: the
@@ -828,7 +969,7 @@ def _n_eff(r: np.ndarray) -> float:
     """
     r = r[np.isfinite(r)]
     n = r.size
-    if n < 20:
+    if n < cfg.n_eff_min_samples:
         return float(max(n, 1))
     r = r - r.mean()
     nfft = 1 << int(np.ceil(np.log2(2 * n)))
@@ -836,21 +977,21 @@ def _n_eff(r: np.ndarray) -> float:
     if R[0] <= 0:
         return float(n)
     rho = R / R[0]
-    M = int(min(n // 5, 200))
+    M = int(min(n // cfg.n_eff_lag_divisor, cfg.n_eff_max_lags))
     k = np.arange(1, M + 1)
     tau = 1.0 + 2.0 * float(np.sum((1 - k / (M + 1)) * rho[1:M + 1]))
-    return float(np.clip(n / max(tau, 1.0), 10.0, n))
+    return float(np.clip(n / max(tau, 1.0), cfg.n_eff_floor, n))
 
 
-def _keep(before: _Fitted, after: _Fitted, cause: str, data: _Data, min_gain: float) -> bool:
+def _keep(before: _Fitted, after: _Fitted, cause: str, data: _Data) -> bool:
     """The gate and the information criterion, on the validation part only."""
     b, a = before.nrmse_val, after.nrmse_val
     if not (np.isfinite(a) and np.isfinite(b)) or b <= 0:
         return False
     gain = 1 - a / b
-    if gain < min_gain:
+    if gain < data.cfg.min_gain:
         return False
-    n_eff = _n_eff(data.split.validation_of(data.pv - before.sim))
+    n_eff = _n_eff(data.split.validation_of(data.pv - before.sim), data.cfg)
     dbic = n_eff * 2 * np.log(a / b) + _EXTRA_PARAMS[cause] * np.log(n_eff)
     return bool(dbic < 0)
 
@@ -912,9 +1053,10 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None,
     if S is None or not np.isfinite(S) or S < 0:
         raise InputError(f"loop {loop.name!r}: S must be a finite band >= 0 in OP units, got {S!r}")
     ok = np.isfinite(loop.op) & np.isfinite(loop.pv)
-    if ok.sum() < 200:
+    if ok.sum() < cfg.min_samples:
         raise InsufficientData(
-            f"loop {loop.name!r}: the model check needs >= 200 samples with finite op and pv, got {int(ok.sum())}")
+            f"loop {loop.name!r}: the model check needs >= {cfg.min_samples} samples with finite op and pv, "
+            f"got {int(ok.sum())}")
     if not np.isfinite(loop.op).any() or np.nanstd(loop.op) == 0:
         raise InputError(f"loop {loop.name!r}: op is constant; a manual or stuck loop has no model to check")
 
@@ -922,10 +1064,11 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None,
     if split.n != loop.n:
         raise InputError(f"loop {loop.name!r}: the split is over {split.n} samples, the loop has {loop.n}")
     n_ok_fit = int(split.fit_of(ok).sum())
-    if n_ok_fit < 100:
+    if n_ok_fit < cfg.min_fit_samples:
         raise InsufficientData(
             f"loop {loop.name!r}: the model check fits on the first {split.fit_stop} samples, which hold "
-            f"{n_ok_fit} with finite op and pv (>= 100 needed); supply a record with fewer gaps at its start")
+            f"{n_ok_fit} with finite op and pv (>= {cfg.min_fit_samples} needed); supply a record with fewer "
+            "gaps at its start")
     op_filled = fill_gaps(loop.op)
     _, c_op, g = op_to_span(split.fit_of(op_filled))
     op_full = op_filled if (c_op, g) == (50.0, 1.0) else (op_filled - c_op) * g + 50.0
@@ -940,14 +1083,12 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None,
     sq = split.decimated(q)
     n_fit = sq.fit_stop
     per = per_full / q if np.isfinite(per_full) else float("nan")
-    max_delay = cfg.max_delay
-    if max_delay is None:
-        max_delay = int(np.clip(per / 3 if np.isfinite(per) else 20, 3, 40))
-    max_delay = int(min(max_delay, n_fit // 10))
+    default_delay, tau_max = search_grids(n_fit, per)
+    max_delay = default_delay if cfg.max_delay is None else cfg.max_delay
+    max_delay = int(min(max_delay, n_fit // LINEAR_FIT.delay_record_divisor))
     delays = np.arange(1, max_delay + 1)
-    tau_max = min(n_fit / 5.0, 5 * per if np.isfinite(per) else n_fit / 5.0)
-    poles = tau_grid(tau_max, 10)
-    data = _Data(op, pv, ts, sq, delays, poles)
+    poles = tau_grid(tau_max, LINEAR_FIT.n_poles)
+    data = _Data(op, pv, ts, sq, delays, poles, cfg)
     ctx = _Context(per=per, cfg=cfg, g=g, archive=detect_archive(split.fit_of(pv_full)))
     if ctx.archive.compressed:
         data.set_archive(ctx.archive.kind, ArchiveConfig())
@@ -971,7 +1112,7 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None,
             ev, fitted = out
             if fitted.nrmse_val < cur.nrmse_val:
                 gained.add(cause)
-            if not _keep(cur, fitted, cause, data, cfg.min_gain):
+            if not _keep(cur, fitted, cause, data):
                 continue
             if best is None or fitted.nrmse_val < best[2].nrmse_val:
                 best = (cause, ev, fitted)
@@ -994,7 +1135,7 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None,
 
     findings.sort(key=lambda f: -f.gain)
     residual = pv - base.sim
-    period_s, power, peaks = _spectrum(residual, ts)
+    period_s, power, peaks = _spectrum(residual, ts, cfg)
     t = loop.t0 + loop.ts * q * np.arange(n)
     # the final linear part in the loop's own sampling time and OP units
     proc = fit_process(cur.lin, q, loop.ts)

@@ -115,21 +115,24 @@ def _char(mv: float, kind: str) -> float:
 
 
 def _swinging_door(x: np.ndarray, E: float) -> np.ndarray:
-    n = len(x)
-    keep = [0]
-    a = 0
-    up, lo = math.inf, -math.inf
-    for k in range(1, n):
-        dt = k - a
-        up = min(up, (x[k] + E - x[a]) / dt)
-        lo = max(lo, (x[k] - E - x[a]) / dt)
-        if lo > up:
-            a = k - 1
-            keep.append(a)
-            up = x[k] + E - x[a]
-            lo = x[k] - E - x[a]
-    keep.append(n - 1)
-    idx = np.array(sorted(set(keep)))
+    """Swinging-door compression (Bristol 1990) read back interpolated, one door per stored point.
+
+    From stored point a the door's upper and lower slopes to ``x +- E`` narrow
+    sample by sample (a running min and max); at the first sample where they
+    cross, the sample before it is stored and the next door opens there.
+    """
+    n = x.size
+    stored = [0]
+    while True:
+        a = stored[-1]
+        dt = np.arange(1, n - a)
+        upper = np.minimum.accumulate((x[a + 1:] + E - x[a]) / dt)
+        lower = np.maximum.accumulate((x[a + 1:] - E - x[a]) / dt)
+        shut = np.flatnonzero(lower > upper)
+        if shut.size == 0:
+            break
+        stored.append(a + int(shut[0]))
+    idx = np.unique(np.r_[stored, n - 1])
     return np.interp(np.arange(n), idx, x[idx])
 
 
