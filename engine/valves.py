@@ -659,7 +659,18 @@ class Stenman(ValveModel):
 
 
 @dataclass(frozen=True, eq=False)
-class Choudhury(ValveModel):
+class _BandAndJump(ValveModel):
+    """A valve model of band S and slip jump J, % of span (Choudhury, Kano)."""
+
+    S: float | np.ndarray = 0.0
+    J: float | np.ndarray = 0.0
+
+    n_state: ClassVar[int] = 6
+    param_names: ClassVar[tuple[str, ...]] = ("S", "J")
+
+
+@dataclass(frozen=True, eq=False)
+class Choudhury(_BandAndJump):
     """Two-parameter data-driven stiction model, flowchart of Choudhury et al. (2005).
 
     Parameters
@@ -702,16 +713,11 @@ class Choudhury(ValveModel):
     True
     """
 
-    S: float | np.ndarray = 0.0
-    J: float | np.ndarray = 0.0
-
     kernel_id: ClassVar[int] = KERNEL_CHOUDHURY
-    n_state: ClassVar[int] = 6
-    param_names: ClassVar[tuple[str, ...]] = ("S", "J")
 
 
 @dataclass(frozen=True, eq=False)
-class Kano(ValveModel):
+class Kano(_BandAndJump):
     """Stiction model of Kano et al. (2004) with the stp / u_S / d states (thesis 3.4.3).
 
     Parameters
@@ -745,12 +751,7 @@ class Kano(ValveModel):
     [50.0, 50.0, 50.0, 52.5, 53.0]
     """
 
-    S: float | np.ndarray = 0.0
-    J: float | np.ndarray = 0.0
-
     kernel_id: ClassVar[int] = KERNEL_KANO
-    n_state: ClassVar[int] = 6
-    param_names: ClassVar[tuple[str, ...]] = ("S", "J")
 
 
 @dataclass(frozen=True, eq=False)
