@@ -235,7 +235,9 @@ def report_from_diagnosis(d: LoopDiagnosis, *, plots: bool = False) -> dict:
         "compensation": _compensation(d, half),
         "model_check": {"baseline": _model(mc.baseline if mc is not None else None),
                         "findings": [_finding(f) for f in mc.findings] if mc is not None else [],
-                        "final": _model(mc.final if mc is not None else None)},
+                        "final": _model(mc.final if mc is not None else None),
+                        # where the searched model still misses (test NRMSE > 0.5): why, else null
+                        "unexplained": (mc.unexplained or None) if mc is not None else None},
         "reason": d.reason,
         "score": json_safe(d.score),
         # the verdict flips when one threshold moves by 10 % (engine.diagnose.marginal)

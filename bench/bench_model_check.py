@@ -8,7 +8,9 @@ whole report has 0.25 s per such loop; the model check aims at <= 0.08 s);
 then the slip jump J identified on engine.simulate loops (issue 4: within 40 %
 of the truth for J >= 1).
 
-Run: ``.venv/bin/python bench/bench_model_check.py``; ``--s-sweep`` for the
+Run: ``.venv/bin/python bench/bench_model_check.py``; ``--isdb`` for the ISDB table
+alone in the README's form (:func:`isdb_table`: findings' sentences, the "does not
+explain" sentence, agreement with the database's named cause); ``--s-sweep`` for the
 reported S against the ellipse/cluster S (:func:`s_sweep`); with ``--j-sweep`` (add
 ``--no-check`` to skip the model check) only the blind J set of constant-setpoint,
 limit-cycle-only loops (:func:`j_sweep`, 160 cases); ``--held-out`` for the
@@ -62,6 +64,59 @@ def isdb() -> None:
               f"{mc.final.nrmse:6.2f} {d.J:6.3g} {1000 * wall:6.0f}  {finds}")
         for f in mc.findings:
             print(f"{'':10s}- {f.cause}: {f.evidence}; {f.extension}")
+        if mc.unexplained:
+            print(f"{'':10s}- {mc.unexplained}")
+
+
+#: What the database says of a loop's cause where it names one (Jelali & Huang 2010, the
+#: ISDB's descriptions), the findings that agree with it and those that contradict it.
+#: A dead zone is a band without a slip (the baseline's J = 0 valve); an analyser
+#: loop's PV is held between analyser updates (read as an archive's hold or a lattice).
+ISDB_CAUSES = {
+    "PAP7": ("external disturbance", {"external_disturbance"},
+             {"slip_jump", "stiction_drift", "valve_nonlinearity", "integrating_process"}),
+    "PAP4": ("dead zone", set(), {"slip_jump", "stiction_drift", "external_disturbance"}),
+    "CHEM13": ("analyser loop", {"historian_compression", "quantization"},
+               {"slip_jump", "stiction_drift", "valve_nonlinearity", "external_disturbance"}),
+}
+
+
+def _agreement(name: str, causes: set[str], unexplained: str) -> str:
+    """Whether the check's findings agree with the database's named cause (ISDB_CAUSES)."""
+    if name not in ISDB_CAUSES:
+        return ""
+    named, agree, contradict = ISDB_CAUSES[name]
+    if causes & contradict:
+        return f"{named}: disagrees ({', '.join(sorted(causes & contradict))})"
+    if causes & agree or (not agree and not causes):
+        return f"{named}: agrees" + (" (no valve cause beyond the band)" if not agree else "")
+    return f"{named}: no claim" + (" (model does not explain the loop)" if unexplained else "")
+
+
+def isdb_table() -> None:
+    """Deliverable 5 of issue 16: per ISDB loop the final test NRMSE, every finding's
+    sentence, the "does not explain" sentence, and agreement with the database's cause."""
+    from bench_isdb import isdb_loops
+
+    from engine.diagnose import diagnose
+
+    print("| loop | label | baseline | final | findings (validation / test gain) | database's cause |")
+    print("|---|---|---|---|---|---|")
+    notes = []
+    for name, loop, label in isdb_loops():
+        d = diagnose(loop)
+        mc = d.model_check
+        if mc is None:
+            print(f"| {name} | {label} | - | - | no model check ({d.reason}) | - |")
+            continue
+        causes = {f.cause for f in mc.findings}
+        finds = ", ".join(f"{f.cause} {f.gain_validation:.2f} / {f.gain:.2f}" for f in mc.findings) or "-"
+        print(f"| {name} | {label} | {mc.baseline.nrmse:.2f} | {mc.final.nrmse:.2f} | {finds} | "
+              f"{_agreement(name, causes, mc.unexplained) or '-'} |")
+        notes += [f"- {name} {f.cause}: {f.evidence}; {f.extension}" for f in mc.findings]
+        if mc.unexplained:
+            notes.append(f"- {name}: {mc.unexplained}")
+    print("\n".join(notes))
 
 
 def speed(n: int = 20000, repeats: int = 5) -> None:
@@ -272,7 +327,9 @@ def held_out(offsets: tuple[int, ...] = (100, 200)) -> None:
 
 
 if __name__ == "__main__":
-    if "--held-out" in sys.argv:
+    if "--isdb" in sys.argv:
+        isdb_table()
+    elif "--held-out" in sys.argv:
         held_out()
     elif "--s-sweep" in sys.argv:
         s_sweep()

@@ -43,6 +43,7 @@ ModelStep         -- one fitted model (description, nrmse, simulated PV)
 Finding           -- one named cause with its evidence, extension and gain
 ModelCheckConfig  -- settings, documented defaults
 CAUSES            -- the seven cause names (CONTRACT section 4)
+unexplained_note  -- the sentence for a loop the searched model does not explain
 
 References
 ----------
@@ -77,7 +78,8 @@ from engine.series import dominant_period, fill_gaps, peak_frequency
 from engine.split import Split, make_split
 from engine.types import Loop
 
-__all__ = ["CAUSES", "Finding", "ModelCheck", "ModelCheckConfig", "ModelStep", "check_model"]
+__all__ = ["CAUSES", "UNEXPLAINED_NRMSE", "Finding", "ModelCheck", "ModelCheckConfig", "ModelStep", "check_model",
+           "unexplained_note"]
 
 #: The vocabulary of ``findings[].cause`` (CONTRACT section 4), in the order tried.
 CAUSES = (
@@ -260,6 +262,11 @@ class ModelCheck:
         loop's sampling time, for ``engine.simulate.DiscreteProcess``.
     t_validation : float
         Time where the validation part starts (the fit part ends).
+    unexplained : str
+        Where the final model's test NRMSE stays above ``UNEXPLAINED_NRMSE``
+        after the search, the sentence that says so, with the final residual's
+        spectral peak on the fit and validation parts (:func:`unexplained_note`);
+        "" otherwise.
     """
 
     baseline: ModelStep
@@ -286,6 +293,7 @@ class ModelCheck:
     theta: float
     process: tuple
     t_validation: float = float("nan")
+    unexplained: str = ""
 
 
 # --------------------------------------------------------------------------- output maps
@@ -855,6 +863,63 @@ def _keep(before: _Fitted, after: _Fitted, cause: str, data: _Data, min_gain: fl
     return bool(dbic < 0)
 
 
+# --------------------------------------------------------------------------- what stays unexplained
+
+#: Test NRMSE of the final model above which the report says the model does not
+#: explain the loop (issue 16 deliverable 6: the simulation then misses half
+#: the PV's spread or more; no measurement chose it).
+UNEXPLAINED_NRMSE = 0.5
+
+
+def unexplained_note(nrmse: float, r: np.ndarray, ts: float, limit_cycle_s: float = float("nan"),
+                     *, threshold: float = UNEXPLAINED_NRMSE, harmonic_tol: float = 0.08) -> str:
+    """The sentence for a loop the searched model does not explain, or "".
+
+    Parameters
+    ----------
+    nrmse : float
+        The final model's test-part NRMSE (the reported figure the sentence is about).
+    r : ndarray
+        The final model's residual ``pv - pv_sim`` on the fit and validation
+        parts (the test part only reports; it never shapes the sentence's numbers).
+    ts : float
+        Sampling time of ``r``, seconds.
+    limit_cycle_s : float
+        The loop's dominant period (s), to say whether the residual's peak is it.
+    threshold, harmonic_tol : float
+        ``UNEXPLAINED_NRMSE``; ``ModelCheckConfig.harmonic_tol``.
+
+    Returns
+    -------
+    str
+        ``"the model does not explain this loop: residual peak at 65 s, 40 %
+        of its power ..."``: the Welch periodogram's strongest peak of the
+        residual and its share of the residual's power within +-10 % of the
+        peak's frequency (at least the bins either side), or "" where the
+        final NRMSE is at most ``threshold`` (or not finite).
+    """
+    if not (np.isfinite(nrmse) and nrmse > threshold):
+        return ""
+    head = f"the model does not explain this loop (test NRMSE {nrmse:.2f} after the search)"
+    r = r[np.isfinite(r)] if np.isfinite(r).sum() >= 20 else r
+    if r.size < 20:
+        return head
+    period_s, p, peaks = _spectrum(r, ts)
+    if not peaks or not np.any(p > 0):
+        return head + ": its residual has no spectral peak"
+    f = 1.0 / period_s
+    f0 = 1.0 / peaks[0]
+    df = float(np.median(np.diff(f))) if f.size > 1 else 0.0
+    band = np.abs(f - f0) <= max(0.1 * f0, 1.5 * df)
+    share = float(p[band].sum() / p.sum())
+    out = f"{head}: residual peak at {_fmt(peaks[0])} s, {100 * share:.0f} % of its power"
+    if _harmonic_of(peaks[0], limit_cycle_s, harmonic_tol):
+        out += f", at the loop's {_fmt(limit_cycle_s)} s oscillation or its harmonic"
+    elif np.isfinite(limit_cycle_s):
+        out += f", unrelated to the loop's {_fmt(limit_cycle_s)} s oscillation"
+    return out + " (fit and validation parts)"
+
+
 # --------------------------------------------------------------------------- public
 
 
@@ -998,6 +1063,9 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None,
     t = loop.t0 + loop.ts * q * np.arange(n)
     # the final linear part in the loop's own sampling time and OP units
     proc = fit_process(cur.lin, q, loop.ts)
+    unexplained = unexplained_note(cur.nrmse, sq.train_of(pv - cur.sim)[_valve_and_burn_in(cur.spec, data)[1]:],
+                                   ts, per * ts if np.isfinite(per) else float("nan"),
+                                   harmonic_tol=cfg.harmonic_tol)
     return ModelCheck(
         baseline=base_step, findings=tuple(findings), final=steps[-1], steps=tuple(steps),
         t=t, t_split=float(t[sq.validation_stop]), t_validation=float(t[n_fit]), pv=pv,
@@ -1008,4 +1076,5 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None,
         decimation=q, S=float(cur.spec.S / g), J=float(cur.spec.J / g),
         K=proc.K * g, tau=proc.tau, theta=proc.theta,
         process=(tuple(x * g for x in proc.num), proc.den, proc.delay, proc.ts),
+        unexplained=unexplained,
     )

@@ -152,12 +152,15 @@ function renderModelCheck(r) {
       ? el("div", { class: "grid2" }, el("div", { class: "fact" }, el("div", { class: "k" }, "baseline"), el("div", { class: "v long" }, bl.model || "–"), nr(bl)), el("div", { class: "fact" }, el("div", { class: "k" }, "final"), el("div", { class: "v long" }, fi.model || "–"), nr(fi)))
       : el("p", { class: "na" }, "model check not available for this loop"),
   );
+  // A large disagreement no extension explains is said plainly, never as "the baseline explains".
+  const unexplained = mc.unexplained ? el("p", { class: "mc-unexplained" }, mc.unexplained) : "";
   document.getElementById("mc-findings").replaceChildren(
     f.length
       ? table(["cause", "evidence", "extension", "NRMSE before", "NRMSE after", "gain"], f.map((x) => [word(x.cause), x.evidence ?? "–", x.extension ?? "–", fmt(x.nrmse_before, 3), fmt(x.nrmse_after, 3), fmt(x.gain, 3)]))
-      : bl.model
+      : bl.model && !mc.unexplained
         ? el("p", { class: "muted" }, "no finding: the baseline explains the data")
         : "",
+    unexplained,
   );
   return Promise.all([
     plot("mc-plot", P.modelCheckFigure(pmc), "simulated PV not available"),
