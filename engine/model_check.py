@@ -33,7 +33,10 @@ validation part; it is kept only where it is at least ``min_gain`` and lowers BI
 computed with the residual's effective sample size (the residuals of a
 simulation are strongly autocorrelated; counting every sample as independent
 would reward any extra parameter). The search repeats on the extended model.
-The findings report the gain on the test part.
+The findings report the gain on the test part. Before the search the process's
+structure is chosen (:func:`_integrating_structure`): where an integrator explains
+the validation part better than the baseline's lag (the loop's tag is never read),
+``integrating_process`` is named and the search extends the integrating model.
 
 Public
 ------
@@ -384,6 +387,10 @@ class _Data:
         self.no_loads = np.zeros((0, self.n))
         self.pv_archived: np.ndarray | None = None
         self.archived_pts: np.ndarray | None = None
+        # OP at the loop's own sampling (the integrator's valve, _valve_full_rate)
+        self.op_full = op
+        self.q = 1
+        self.valves_full: dict[tuple[float, float, float], tuple[np.ndarray, int]] = {}
 
     def set_archive(self, kind: str, cfg: ArchiveConfig) -> None:
         """Mark the stored points of a compressed PV (NaN elsewhere) for fitting.
@@ -447,11 +454,34 @@ def _valve_and_burn_in(spec: _Spec, data: _Data) -> tuple[np.ndarray, int]:
     :func:`engine.identify.valve_burn_in` over the fit part (capped at half
     of it), cached per (S, J, dS). Returns the valve path and that sample.
     """
+    if spec.integrating and data.q > 1:
+        return _valve_full_rate(spec, data)
     key = (spec.S, spec.J, spec.dS)
     if key in data.valves:
         return data.valves[key]
     data.valves[key] = valve_burn_in(data.op, spec.S, spec.J, spec.dS, cap=data.n_fit // 2)
     return data.valves[key]
+
+
+def _valve_full_rate(spec: _Spec, data: _Data) -> tuple[np.ndarray, int]:
+    """The valve run on every sample of OP and averaged over each analysed sample.
+
+    For an integrating model on a decimated record: a valve run on every q-th
+    OP sample slips up to q samples late, and an integrator keeps each late
+    slip as a lasting offset (a random walk in the simulated PV, which a lag
+    forgets). Measured (development, the three level loops of
+    tests/engine/test_model_check_integrating.py, 5000 samples, q = 2): the
+    integrator's validation NRMSE 0.89, 0.61, 1.06 with the valve run on every
+    second OP sample, 0.08, 0.04, 0.08 with this. Cached per (S, J, dS).
+    """
+    key = (spec.S, spec.J, spec.dS)
+    if key in data.valves_full:
+        return data.valves_full[key]
+    q, n = data.q, data.n
+    v, lo = valve_burn_in(data.op_full, spec.S, spec.J, spec.dS, cap=(data.n_fit * q) // 2)
+    v = np.r_[v, np.full(n * q - v.size, v[-1])] if v.size < n * q else v[: n * q]
+    data.valves_full[key] = (np.ascontiguousarray(v.reshape(n, q).mean(axis=1)), -(-lo // q))
+    return data.valves_full[key]
 
 
 def _fit(spec: _Spec, data: _Data, *, search: str = "local", held: bool = True) -> _Fitted:
@@ -827,6 +857,50 @@ def _extension_sentence(cause: str, spec: _Spec, before: float, after: float, ts
     return f"{what}, test NRMSE {before:.2f} -> {after:.2f}"
 
 
+def _as_finding(cause: str, ev: str, fitted: _Fitted, cur: _Fitted, ts: float, g: float) -> Finding:
+    """The finding of ``fitted`` extending ``cur``: gains on the test part (reported) and validation."""
+    return Finding(
+        cause=cause, evidence=ev,
+        extension=_extension_sentence(cause, fitted.spec, cur.nrmse, fitted.nrmse, ts, g),
+        nrmse_before=float(cur.nrmse), nrmse_after=float(fitted.nrmse),
+        gain=float(1 - fitted.nrmse / cur.nrmse),
+        gain_validation=float(1 - fitted.nrmse_val / cur.nrmse_val))
+
+
+#: Smallest validation gain of the integrator over the self-regulating baseline for the
+#: structure choice (0.05, half of ``min_gain``): on 40 development loops (bench/dev_family.py's
+#: class h, seeds 300000-300181: 20 integrating, 20 controls) the integrators kept with a gain
+#: below it (0.00 and 0.01) both lost on the test part, the one above (0.07) gained; no control
+#: came within it.
+STRUCTURE_MIN_GAIN = 0.05
+
+
+def _integrating_structure(base: _Fitted, data: _Data,
+                           ctx: _Context) -> list[tuple[str, str, _Fitted]]:
+    """The integrating process where the data choose it over the self-regulating baseline.
+
+    Issue 16 deliverable 2: whatever the loop's tag says, the integrator (running
+    sum, input offset, dead time; :func:`engine.linear_fit.fit_linear`) and the
+    baseline's first-order lag are both fitted on the fit part and compared on
+    the validation part. The two have as many parameters (the integrator's
+    input offset in place of the lag's pole), so the structure is a choice
+    between equals, not an extension that must pay ``min_gain``: a slow lag
+    (tau of several cycles) and an integrator fit a few cycles almost alike,
+    and only the validation part tells them apart (a validation gain of at
+    least ``STRUCTURE_MIN_GAIN``).
+
+    Returns ``[(cause, evidence, fitted)]``, empty where the self-regulating
+    baseline explains the validation part about as well.
+    """
+    out = _ext_integrating(base, data, ctx)
+    if out is None:
+        return []
+    b, a = base.nrmse_val, out[1].nrmse_val
+    if not (np.isfinite(a) and np.isfinite(b)) or b <= 0 or 1 - a / b < STRUCTURE_MIN_GAIN:
+        return []
+    return [("integrating_process", *out)]
+
+
 def _n_eff(r: np.ndarray) -> float:
     """Effective number of independent samples of a residual.
 
@@ -1013,6 +1087,7 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None,
     tau_max = min(n_fit / 5.0, 5 * per if np.isfinite(per) else n_fit / 5.0)
     poles = tau_grid(tau_max, 10)
     data = _Data(op, pv, ts, sq, delays, poles)
+    data.op_full, data.q = np.ascontiguousarray(op_full), q
     ctx = _Context(per=per, cfg=cfg, g=g, archive=detect_archive(split.fit_of(pv_full)))
     if ctx.archive.compressed:
         data.set_archive(ctx.archive.kind, ArchiveConfig())
@@ -1024,7 +1099,14 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None,
     findings: list[Finding] = []
     used: set[str] = set()
     live = set(CAUSES)
-    for _ in range(cfg.max_steps):
+    # the process's structure is chosen first: every other extension is then
+    # tried on the process the data say it is
+    for cause, ev, fitted in (_integrating_structure(base, data, ctx) if cfg.max_steps > 0 else []):
+        findings.append(_as_finding(cause, ev, fitted, cur, ts, g))
+        cur = fitted
+        used.add(cause)
+        steps.append(ModelStep(_describe(cur.spec, cur.lin, ts, g), cur.nrmse, cur.sim, cur.nrmse_val))
+    for _ in range(cfg.max_steps - len(findings)):
         best = None
         gained = set()
         for cause in CAUSES:
@@ -1048,12 +1130,7 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None,
         live = gained
         cause, ev, fitted = best
         used.add(cause)
-        gain = 1 - fitted.nrmse / cur.nrmse
-        findings.append(Finding(
-            cause=cause, evidence=ev,
-            extension=_extension_sentence(cause, fitted.spec, cur.nrmse, fitted.nrmse, ts, g),
-            nrmse_before=float(cur.nrmse), nrmse_after=float(fitted.nrmse), gain=float(gain),
-            gain_validation=float(1 - fitted.nrmse_val / cur.nrmse_val)))
+        findings.append(_as_finding(cause, ev, fitted, cur, ts, g))
         cur = fitted
         steps.append(ModelStep(_describe(cur.spec, cur.lin, ts, g), cur.nrmse, cur.sim, cur.nrmse_val))
 
