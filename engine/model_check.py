@@ -867,14 +867,6 @@ def _as_finding(cause: str, ev: str, fitted: _Fitted, cur: _Fitted, ts: float, g
         gain_validation=float(1 - fitted.nrmse_val / cur.nrmse_val))
 
 
-#: Smallest validation gain of the integrator over the self-regulating baseline for the
-#: structure choice (0.05, half of ``min_gain``): on 40 development loops (bench/dev_family.py's
-#: class h, seeds 300000-300181: 20 integrating, 20 controls) the integrators kept with a gain
-#: below it (0.00 and 0.01) both lost on the test part, the one above (0.07) gained; no control
-#: came within it.
-STRUCTURE_MIN_GAIN = 0.05
-
-
 def _integrating_structure(base: _Fitted, data: _Data,
                            ctx: _Context) -> list[tuple[str, str, _Fitted]]:
     """The integrating process where the data choose it over the self-regulating baseline.
@@ -884,10 +876,14 @@ def _integrating_structure(base: _Fitted, data: _Data,
     baseline's first-order lag are both fitted on the fit part and compared on
     the validation part. The two have as many parameters (the integrator's
     input offset in place of the lag's pole), so the structure is a choice
-    between equals, not an extension that must pay ``min_gain``: a slow lag
-    (tau of several cycles) and an integrator fit a few cycles almost alike,
-    and only the validation part tells them apart (a validation gain of at
-    least ``STRUCTURE_MIN_GAIN``).
+    between equals, made before any extension competes with it (a slow lag,
+    tau of several cycles, and an integrator fit a few cycles almost alike;
+    another cause's extension on the lag would win the first round and leave
+    the integrator a model it no longer improves). The gate is the search's
+    own ``min_gain`` (0.10): at 0.05 ISDB PAP7, an external disturbance by the
+    database's description, was called integrating (validation gain 0.08, test
+    -1.00); every integrator kept on 40 development loops (bench/dev_family.py's
+    class h, seeds 300000-300181: 20 integrating, 20 controls) gained >= 0.14.
 
     Returns ``[(cause, evidence, fitted)]``, empty where the self-regulating
     baseline explains the validation part about as well.
@@ -896,7 +892,7 @@ def _integrating_structure(base: _Fitted, data: _Data,
     if out is None:
         return []
     b, a = base.nrmse_val, out[1].nrmse_val
-    if not (np.isfinite(a) and np.isfinite(b)) or b <= 0 or 1 - a / b < STRUCTURE_MIN_GAIN:
+    if not (np.isfinite(a) and np.isfinite(b)) or b <= 0 or 1 - a / b < ctx.cfg.min_gain:
         return []
     return [("integrating_process", *out)]
 
