@@ -100,18 +100,18 @@ def isdb_table() -> None:
 
     from engine.diagnose import diagnose
 
-    print("| loop | label | baseline | final | findings (validation / test gain) | database's cause |")
-    print("|---|---|---|---|---|---|")
+    print("| loop | label | S (source) | baseline | final | findings (validation / test gain) | database's cause |")
+    print("|---|---|---|---|---|---|---|")
     notes = []
     for name, loop, label in isdb_loops():
         d = diagnose(loop)
         mc = d.model_check
         if mc is None:
-            print(f"| {name} | {label} | - | - | no model check ({d.reason}) | - |")
+            print(f"| {name} | {label} | - | - | - | no model check ({d.reason}) | - |")
             continue
         causes = {f.cause for f in mc.findings}
         finds = ", ".join(f"{f.cause} {f.gain_validation:.2f} / {f.gain:.2f}" for f in mc.findings) or "-"
-        print(f"| {name} | {label} | {mc.baseline.nrmse:.2f} | {mc.final.nrmse:.2f} | {finds} | "
+        print(f"| {name} | {label} | {d.S:.3g} ({d.S_source}) | {mc.baseline.nrmse:.2f} | {mc.final.nrmse:.2f} | {finds} | "
               f"{_agreement(name, causes, mc.unexplained) or '-'} |")
         notes += [f"- {name} {f.cause}: {f.evidence}; {f.extension}" for f in mc.findings]
         if mc.unexplained:
