@@ -33,7 +33,10 @@ validation part; it is kept only where it is at least ``min_gain`` and lowers BI
 computed with the residual's effective sample size (the residuals of a
 simulation are strongly autocorrelated; counting every sample as independent
 would reward any extra parameter). The search repeats on the extended model.
-The findings report the gain on the test part.
+The findings report the gain on the test part. Before the search the process's
+structure is chosen (:func:`_integrating_structure`): where an integrator explains
+the validation part better than the baseline's lag (the loop's tag is never read),
+``integrating_process`` is named and the search extends the integrating model.
 
 Public
 ------
@@ -43,6 +46,7 @@ ModelStep         -- one fitted model (description, nrmse, simulated PV)
 Finding           -- one named cause with its evidence, extension and gain
 ModelCheckConfig  -- settings, documented defaults
 CAUSES            -- the seven cause names (CONTRACT section 4)
+unexplained_note  -- the sentence for a loop the searched model does not explain
 
 References
 ----------
@@ -78,7 +82,8 @@ from engine.series import dominant_period, fill_gaps, peak_frequency
 from engine.split import Split, make_split
 from engine.types import Loop
 
-__all__ = ["CAUSES", "Finding", "ModelCheck", "ModelCheckConfig", "ModelStep", "check_model"]
+__all__ = ["CAUSES", "UNEXPLAINED_NRMSE", "Finding", "ModelCheck", "ModelCheckConfig", "ModelStep", "check_model",
+           "unexplained_note"]
 
 #: The vocabulary of ``findings[].cause`` (CONTRACT section 4), in the order tried.
 CAUSES = (
@@ -387,6 +392,11 @@ class ModelCheck:
         loop's sampling time, for ``engine.simulate.DiscreteProcess``.
     t_validation : float
         Time where the validation part starts (the fit part ends).
+    unexplained : str
+        Where the final model's test NRMSE stays above ``UNEXPLAINED_NRMSE``
+        after the search, the sentence that says so, with the final residual's
+        spectral peak on the fit and validation parts (:func:`unexplained_note`);
+        "" otherwise.
     """
 
     baseline: ModelStep
@@ -413,6 +423,7 @@ class ModelCheck:
     theta: float
     process: tuple
     t_validation: float = float("nan")
+    unexplained: str = ""
 
 
 # --------------------------------------------------------------------------- output maps
@@ -504,6 +515,10 @@ class _Data:
         self.no_loads = np.zeros((0, self.n))
         self.pv_archived: np.ndarray | None = None
         self.archived_pts: np.ndarray | None = None
+        # OP at the loop's own sampling (the integrator's valve, _valve_full_rate)
+        self.op_full = op
+        self.q = 1
+        self.valves_full: dict[tuple[float, float, float], tuple[np.ndarray, int]] = {}
 
     def set_archive(self, kind: str, cfg: ArchiveConfig) -> None:
         """Mark the stored points of a compressed PV (NaN elsewhere) for fitting.
@@ -567,11 +582,34 @@ def _valve_and_burn_in(spec: _Spec, data: _Data) -> tuple[np.ndarray, int]:
     :func:`engine.identify.valve_burn_in` over the fit part (capped at half
     of it), cached per (S, J, dS). Returns the valve path and that sample.
     """
+    if spec.integrating and data.q > 1:
+        return _valve_full_rate(spec, data)
     key = (spec.S, spec.J, spec.dS)
     if key in data.valves:
         return data.valves[key]
     data.valves[key] = valve_burn_in(data.op, spec.S, spec.J, spec.dS, cap=data.n_fit // 2)
     return data.valves[key]
+
+
+def _valve_full_rate(spec: _Spec, data: _Data) -> tuple[np.ndarray, int]:
+    """The valve run on every sample of OP and averaged over each analysed sample.
+
+    For an integrating model on a decimated record: a valve run on every q-th
+    OP sample slips up to q samples late, and an integrator keeps each late
+    slip as a lasting offset (a random walk in the simulated PV, which a lag
+    forgets). Measured (development, the three level loops of
+    tests/engine/test_model_check_integrating.py, 5000 samples, q = 2): the
+    integrator's validation NRMSE 0.89, 0.61, 1.06 with the valve run on every
+    second OP sample, 0.08, 0.04, 0.08 with this. Cached per (S, J, dS).
+    """
+    key = (spec.S, spec.J, spec.dS)
+    if key in data.valves_full:
+        return data.valves_full[key]
+    q, n = data.q, data.n
+    v, lo = valve_burn_in(data.op_full, spec.S, spec.J, spec.dS, cap=(data.n_fit * q) // 2)
+    v = np.r_[v, np.full(n * q - v.size, v[-1])] if v.size < n * q else v[: n * q]
+    data.valves_full[key] = (np.ascontiguousarray(v.reshape(n, q).mean(axis=1)), -(-lo // q))
+    return data.valves_full[key]
 
 
 def _fit(spec: _Spec, data: _Data, *, search: str = "local", held: bool = True) -> _Fitted:
@@ -960,6 +998,46 @@ def _extension_sentence(cause: str, spec: _Spec, before: float, after: float, ts
     return f"{what}, test NRMSE {before:.2f} -> {after:.2f}"
 
 
+def _as_finding(cause: str, ev: str, fitted: _Fitted, cur: _Fitted, ts: float, g: float) -> Finding:
+    """The finding of ``fitted`` extending ``cur``: gains on the test part (reported) and validation."""
+    return Finding(
+        cause=cause, evidence=ev,
+        extension=_extension_sentence(cause, fitted.spec, cur.nrmse, fitted.nrmse, ts, g),
+        nrmse_before=float(cur.nrmse), nrmse_after=float(fitted.nrmse),
+        gain=float(1 - fitted.nrmse / cur.nrmse),
+        gain_validation=float(1 - fitted.nrmse_val / cur.nrmse_val))
+
+
+def _integrating_structure(base: _Fitted, data: _Data,
+                           ctx: _Context) -> list[tuple[str, str, _Fitted]]:
+    """The integrating process where the data choose it over the self-regulating baseline.
+
+    Issue 16 deliverable 2: whatever the loop's tag says, the integrator (running
+    sum, input offset, dead time; :func:`engine.linear_fit.fit_linear`) and the
+    baseline's first-order lag are both fitted on the fit part and compared on
+    the validation part. The two have as many parameters (the integrator's
+    input offset in place of the lag's pole), so the structure is a choice
+    between equals, made before any extension competes with it (a slow lag,
+    tau of several cycles, and an integrator fit a few cycles almost alike;
+    another cause's extension on the lag would win the first round and leave
+    the integrator a model it no longer improves). The gate is the search's
+    own ``min_gain`` (0.10): at 0.05 ISDB PAP7, an external disturbance by the
+    database's description, was called integrating (validation gain 0.08, test
+    -1.00); every integrator kept on 40 development loops (bench/dev_family.py's
+    class h, seeds 300000-300181: 20 integrating, 20 controls) gained >= 0.14.
+
+    Returns ``[(cause, evidence, fitted)]``, empty where the self-regulating
+    baseline explains the validation part about as well.
+    """
+    out = _ext_integrating(base, data, ctx)
+    if out is None:
+        return []
+    b, a = base.nrmse_val, out[1].nrmse_val
+    if not (np.isfinite(a) and np.isfinite(b)) or b <= 0 or 1 - a / b < ctx.cfg.min_gain:
+        return []
+    return [("integrating_process", *out)]
+
+
 def _n_eff(r: np.ndarray, cfg: ModelCheckConfig) -> float:
     """Effective number of independent samples of a residual.
 
@@ -994,6 +1072,66 @@ def _keep(before: _Fitted, after: _Fitted, cause: str, data: _Data) -> bool:
     n_eff = _n_eff(data.split.validation_of(data.pv - before.sim), data.cfg)
     dbic = n_eff * 2 * np.log(a / b) + _EXTRA_PARAMS[cause] * np.log(n_eff)
     return bool(dbic < 0)
+
+
+# --------------------------------------------------------------------------- what stays unexplained
+
+#: Test NRMSE of the final model above which the report says the model does not
+#: explain the loop (issue 16 deliverable 6: the simulation then misses half
+#: the PV's spread or more; no measurement chose it).
+UNEXPLAINED_NRMSE = 0.5
+
+
+def unexplained_note(nrmse: float, r: np.ndarray, ts: float, limit_cycle_s: float = float("nan"),
+                     *, threshold: float = UNEXPLAINED_NRMSE, cfg: ModelCheckConfig | None = None) -> str:
+    """The sentence for a loop the searched model does not explain, or "".
+
+    Parameters
+    ----------
+    nrmse : float
+        The final model's test-part NRMSE (the reported figure the sentence is about).
+    r : ndarray
+        The final model's residual ``pv - pv_sim`` on the fit and validation
+        parts (the test part only reports; it never shapes the sentence's numbers).
+    ts : float
+        Sampling time of ``r``, seconds.
+    limit_cycle_s : float
+        The loop's dominant period (s), to say whether the residual's peak is it.
+    threshold : float
+        ``UNEXPLAINED_NRMSE``.
+    cfg : ModelCheckConfig, optional
+        Its Welch segment and harmonic tolerance (default settings if omitted).
+
+    Returns
+    -------
+    str
+        ``"the model does not explain this loop: residual peak at 65 s, 40 %
+        of its power ..."``: the Welch periodogram's strongest peak of the
+        residual and its share of the residual's power within +-10 % of the
+        peak's frequency (at least the bins either side), or "" where the
+        final NRMSE is at most ``threshold`` (or not finite).
+    """
+    if not (np.isfinite(nrmse) and nrmse > threshold):
+        return ""
+    cfg = ModelCheckConfig() if cfg is None else cfg
+    head = f"the model does not explain this loop (test NRMSE {nrmse:.2f} after the search)"
+    r = r[np.isfinite(r)] if np.isfinite(r).sum() >= 20 else r
+    if r.size < 20:
+        return head
+    period_s, p, peaks = _spectrum(r, ts, cfg)
+    if not peaks or not np.any(p > 0):
+        return head + ": its residual has no spectral peak"
+    f = 1.0 / period_s
+    f0 = 1.0 / peaks[0]
+    df = float(np.median(np.diff(f))) if f.size > 1 else 0.0
+    band = np.abs(f - f0) <= max(0.1 * f0, 1.5 * df)
+    share = float(p[band].sum() / p.sum())
+    out = f"{head}: residual peak at {_fmt(peaks[0])} s, {100 * share:.0f} % of its power"
+    if _harmonic_of(peaks[0], limit_cycle_s, cfg):
+        out += f", at the loop's {_fmt(limit_cycle_s)} s oscillation or its harmonic"
+    elif np.isfinite(limit_cycle_s):
+        out += f", unrelated to the loop's {_fmt(limit_cycle_s)} s oscillation"
+    return out + " (fit and validation parts)"
 
 
 # --------------------------------------------------------------------------- public
@@ -1089,6 +1227,7 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None,
     delays = np.arange(1, max_delay + 1)
     poles = tau_grid(tau_max, LINEAR_FIT.n_poles)
     data = _Data(op, pv, ts, sq, delays, poles, cfg)
+    data.op_full, data.q = np.ascontiguousarray(op_full), q
     ctx = _Context(per=per, cfg=cfg, g=g, archive=detect_archive(split.fit_of(pv_full)))
     if ctx.archive.compressed:
         data.set_archive(ctx.archive.kind, ArchiveConfig())
@@ -1100,7 +1239,14 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None,
     findings: list[Finding] = []
     used: set[str] = set()
     live = set(CAUSES)
-    for _ in range(cfg.max_steps):
+    # the process's structure is chosen first: every other extension is then
+    # tried on the process the data say it is
+    for cause, ev, fitted in (_integrating_structure(base, data, ctx) if cfg.max_steps > 0 else []):
+        findings.append(_as_finding(cause, ev, fitted, cur, ts, g))
+        cur = fitted
+        used.add(cause)
+        steps.append(ModelStep(_describe(cur.spec, cur.lin, ts, g), cur.nrmse, cur.sim, cur.nrmse_val))
+    for _ in range(cfg.max_steps - len(findings)):
         best = None
         gained = set()
         for cause in CAUSES:
@@ -1124,12 +1270,7 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None,
         live = gained
         cause, ev, fitted = best
         used.add(cause)
-        gain = 1 - fitted.nrmse / cur.nrmse
-        findings.append(Finding(
-            cause=cause, evidence=ev,
-            extension=_extension_sentence(cause, fitted.spec, cur.nrmse, fitted.nrmse, ts, g),
-            nrmse_before=float(cur.nrmse), nrmse_after=float(fitted.nrmse), gain=float(gain),
-            gain_validation=float(1 - fitted.nrmse_val / cur.nrmse_val)))
+        findings.append(_as_finding(cause, ev, fitted, cur, ts, g))
         cur = fitted
         steps.append(ModelStep(_describe(cur.spec, cur.lin, ts, g), cur.nrmse, cur.sim, cur.nrmse_val))
 
@@ -1139,6 +1280,9 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None,
     t = loop.t0 + loop.ts * q * np.arange(n)
     # the final linear part in the loop's own sampling time and OP units
     proc = fit_process(cur.lin, q, loop.ts)
+    unexplained = unexplained_note(cur.nrmse, sq.train_of(pv - cur.sim)[_valve_and_burn_in(cur.spec, data)[1]:],
+                                   ts, per * ts if np.isfinite(per) else float("nan"),
+                                   cfg=cfg)
     return ModelCheck(
         baseline=base_step, findings=tuple(findings), final=steps[-1], steps=tuple(steps),
         t=t, t_split=float(t[sq.validation_stop]), t_validation=float(t[n_fit]), pv=pv,
@@ -1149,4 +1293,5 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None,
         decimation=q, S=float(cur.spec.S / g), J=float(cur.spec.J / g),
         K=proc.K * g, tau=proc.tau, theta=proc.theta,
         process=(tuple(x * g for x in proc.num), proc.den, proc.delay, proc.ts),
+        unexplained=unexplained,
     )
