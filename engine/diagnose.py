@@ -578,7 +578,12 @@ def _stickslip(op: np.ndarray, pv: np.ndarray, oscillating: bool, cycle: float, 
 def _run_tests(loop: Loop, pv: np.ndarray, op: np.ndarray, e: np.ndarray, mv: np.ndarray | None,
                cfg: DiagnoseConfig, failures: dict[str, str]) -> _Tests:
     """Oscillation (Thornhill 2003), bicoherence, Yamashita, quantification,
-    the discriminators and the stick-slip episodes."""
+    the discriminators and the stick-slip episodes.
+
+    The detection: these read the whole record (the verdict is not part of
+    the model check, and its tests fit nothing the check or the
+    identification use). What seeds those is measured again without the
+    test part (:func:`_initial_size`)."""
     integrating = loop.loop_type == "level"
     osc = (_run(failures, "oscillation", detect_oscillation, e, loop.ts, min_crossings=cfg.level_min_crossings)
            if integrating else _run(failures, "oscillation", detect_oscillation, e, loop.ts))
@@ -636,17 +641,73 @@ def _evidence(t: _Tests, n: int, integrating: bool, quality: QualityReport | Non
     return evi.silence_saturated([r for r in rows if r is not None], sat, cfg)
 
 
-def _initial_size(t: _Tests, ev: list[Evidence], quant_fit: QuantResult | None) -> tuple[float, str]:
-    """S from the ellipse/cluster (thesis 4.5) of the split's fit part, else
-    the valve position's or PV's episodes (those judged chance holds measure
-    no stick band)."""
+def _part_oscillation(loop: Loop, e: np.ndarray, part: slice, cfg: DiagnoseConfig) -> OscillationResult | None:
+    """The oscillation test (Thornhill et al. 2003) on one part of the record:
+    the cycle of what is fitted there, read from that part alone."""
+    if loop.loop_type == "level":
+        return _run({}, "oscillation_fit", detect_oscillation, e[part], loop.ts,
+                    min_crossings=cfg.level_min_crossings)
+    return _run({}, "oscillation_fit", detect_oscillation, e[part], loop.ts)
+
+
+def _seed_quantification(loop: Loop, op: np.ndarray, pv: np.ndarray, e: np.ndarray,
+                         osc_fit: OscillationResult | None, cfg: DiagnoseConfig, split: Split) -> QuantResult | None:
+    """The ellipse/cluster quantification (thesis 4.5) without the test part
+    (``osc_fit``: the oscillation test on the fit part).
+
+    On the split's fit part, or, where that holds too few cycles for the
+    ellipse (a slow loop's half record), on fit + validation (the first 70 %,
+    CONTRACT section 4). Its period comes from the oscillation test on the
+    same part, its filter band from that period (the thesis rule of
+    :func:`engine.quantify.quantify`): the whole-record detection's period and
+    bicoherence band would carry the test part into S. Only whether it runs
+    is the detection's (the caller's: a whole-record quantification exists,
+    the loop oscillates).
+    """
+    for part in (split.fit, split.train):
+        osc = osc_fit if part == split.fit else _part_oscillation(loop, e, part, cfg)
+        period = float(osc.period_samples) if osc is not None else float("nan")
+        if not (np.isfinite(period) and period <= part.stop / 2):
+            continue
+        quant = _run({}, "quantification_fit", quantify, op[part], pv[part], loop.ts, period)
+        if quant is not None:
+            return quant
+    return None
+
+
+def _initial_size(loop: Loop, op: np.ndarray, pv: np.ndarray, e: np.ndarray, mv: np.ndarray | None,
+                  t: _Tests, ev: list[Evidence], cfg: DiagnoseConfig, split: Split) -> tuple[float, str]:
+    """S from the ellipse/cluster (thesis 4.5) without the test part
+    (:func:`_seed_quantification`), else the median OP travel of the stuck
+    phases (thesis 3.4.2) of the valve position's or PV's episodes in the
+    fit part.
+
+    Whether episodes may measure S is the detection's (whole-record) finding:
+    the valve position shows episodes, or PV's are judged a sticky valve, not
+    chance holds (which measure no stick band). Their travel is measured on
+    the fit part alone: the detector's noise bands read the whole series it
+    is given, so episodes found on the whole record would move with the test
+    part.
+    """
+    ss_counts = any(x.test in ("stickslip", "stickslip_ramp") and x.says == "stiction" for x in ev)
+    episodes = bool(t.ss is not None and t.ss.count and ss_counts)
+    osc_fit = _part_oscillation(loop, e, split.fit, cfg) if t.quant is not None or episodes else None
+    quant_fit = _seed_quantification(loop, op, pv, e, osc_fit, cfg, split) if t.quant is not None else None
     S = float(quant_fit.S) if quant_fit is not None else float("nan")
     source = "ellipse_cluster" if np.isfinite(S) else ""
-    if not np.isfinite(S) and t.ss_mv is not None and t.ss_mv.count:
-        S, source = t.ss_mv.S, "stickslip_mv"
-    ss_counts = any(x.test in ("stickslip", "stickslip_ramp") and x.says == "stiction" for x in ev)
-    if not np.isfinite(S) and t.ss is not None and t.ss.count and ss_counts:
-        S, source = t.ss.S, "stickslip"
+    fit = split.fit
+    if not np.isfinite(S) and mv is not None and t.ss_mv is not None and t.ss_mv.count:
+        ss_mv = _run({}, "stickslip_mv_fit", find_stickslip, op[fit], mv[fit])
+        if ss_mv is not None and ss_mv.count:
+            S, source = ss_mv.S, "stickslip_mv"
+    if not np.isfinite(S) and episodes:
+        oscillating = bool(osc_fit is not None and osc_fit.detected)
+        cycle = (float("nan") if osc_fit is None else
+                 float(osc_fit.period_samples) if np.isfinite(osc_fit.period_samples)
+                 else float(osc_fit.swing_period_samples))
+        ss = _stickslip(op[fit], pv[fit], oscillating, cycle, loop.loop_type == "level", cfg, {})
+        if ss is not None and ss.count:
+            S, source = ss.S, "stickslip"
     return S, source
 
 
@@ -661,39 +722,33 @@ def _refine_size(loop: Loop, op: np.ndarray, pv: np.ndarray, S: float, S_source:
     # The fit replays OP through the valve sample by sample: a gap (filled by
     # interpolation) shifts every later stick and slip, so S is refined on
     # gap-free records only (measured: 5 % of OP missing moved the fitted S
-    # by up to 30 %, the ellipse's by under 10 %).
-    gap_free = bool(np.isfinite(loop.op).all() and np.isfinite(loop.pv).all())
+    # by up to 30 %, the ellipse's by under 10 %). The fit and validation
+    # parts are what the identification replays and chooses on; a gap in the
+    # test part changes nothing fitted.
+    gap_free = bool(np.isfinite(split.train_of(loop.op)).all() and np.isfinite(split.train_of(loop.pv)).all())
     S_id, J_id = float(hf.S), float(hf.J)
     if gap_free and np.isfinite(S_id) and S_id > 0 and J_id >= cfg.refine_min_j_ratio * S_id:
         # The fundamental-only ellipse reads a sharp PV-OP parallelogram
         # narrow (20-35 % short on slow self-regulating loops); the valve
-        # model fitted to the whole record measures the band itself.
+        # model fitted on the fit part measures the band itself.
         return S_id, "identification", hf
     return S, S_source, hf
 
 
-def _size(loop: Loop, op: np.ndarray, pv: np.ndarray, t: _Tests, ev: list[Evidence], cfg: DiagnoseConfig,
-          split: Split, failures: dict[str, str]) -> tuple[float, str, HammersteinFit | None]:
+def _size(loop: Loop, op: np.ndarray, pv: np.ndarray, e: np.ndarray, mv: np.ndarray | None, t: _Tests,
+          ev: list[Evidence], cfg: DiagnoseConfig, split: Split,
+          failures: dict[str, str]) -> tuple[float, str, HammersteinFit | None]:
     """S, where it comes from, and the identification that refined it (run
     before the model check, whose baseline starts from the band it measured).
 
-    The band that seeds the identification and the model check's baseline
-    is quantified again without the test part (the whole-record ellipse
-    stays the report's quantification): on the split's fit part, or, where
-    that holds too few cycles for the ellipse (a slow loop's half record),
-    on fit + validation (the first 70 %). The filter band and period are the
-    detection's.
+    Everything that seeds the identification and the model check is measured
+    without the test part (CONTRACT section 4; :func:`_initial_size`); the
+    whole-record ellipse stays the report's quantification. Whether the
+    identification runs (the loop may be sticky, PV not frozen) is the
+    detection's, which reads the whole record: it is the verdict's part, not
+    the model check's.
     """
-    quant_fit = None
-    band = t.bic.band if t.bic is not None else None
-    for part in (split.fit, split.train):
-        if t.quant is None or quant_fit is not None:
-            break
-        period = t.period if np.isfinite(t.period) and t.period <= part.stop / 2 else None
-        if band is None and period is None:
-            continue
-        quant_fit = _run({}, "quantification_fit", quantify, op[part], pv[part], loop.ts, period, band)
-    S, S_source = _initial_size(t, ev, quant_fit)
+    S, S_source = _initial_size(loop, op, pv, e, mv, t, ev, cfg, split)
     if t.maybe_sticky and np.isfinite(S) and S > 0 and not t.pv_frozen:
         return _refine_size(loop, op, pv, S, S_source, cfg, split, failures)
     return S, S_source, None
@@ -856,7 +911,7 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None, *, controller: PI
     # the one split of the record (CONTRACT section 4): everything below that
     # fits or chooses a model gets it
     split = make_split(loop.n)
-    S, S_source, hf = _size(loop, op, pv, t, ev, cfg, split, failures)
+    S, S_source, hf = _size(loop, op, pv, e, mv, t, ev, cfg, split, failures)
     mc = (_run(failures, "model_check", check_model, loop, S if np.isfinite(S) else 0.0, split=split)
           if cfg.model_check and t.maybe_sticky and not t.pv_frozen else None)
     if mc is not None and not np.isfinite(S) and np.isfinite(mc.S):

@@ -165,3 +165,44 @@ def test_the_slip_vote_reads_the_validation_gain():
 
     assert model_slip_evidence(with_slip(0.0, g + 0.2), ctrl_phase=-70.0, cfg=cfg) is not None
     assert model_slip_evidence(with_slip(g + 0.5, g - 0.05), ctrl_phase=-70.0, cfg=cfg) is None
+
+
+# --------------------------------------------------------------------------- the perturbation through diagnose
+
+
+def _diagnosed(d) -> dict:
+    """What diagnose fitted for the model check and the identification: S and J,
+    where S came from, and the model check's own estimates and choices."""
+    assert d.model_check is not None, "the model check must run for the test to mean anything"
+    return dict(S=d.S, J=d.J, S_source=d.S_source,
+                **{f"model_check.{k}": v for k, v in _fitted(d.model_check).items()})
+
+
+#: loops diagnose sends through the seed quantification, the identification and the
+#: model check: sticky valves with and without a slip on three processes, and a
+#: sticky valve under a load
+DIAGNOSED = [HIDDEN[i] for i in (0, 1, 3, 4)]
+
+
+@pytest.mark.parametrize("case", DIAGNOSED, ids=[f"{c}-{k['process']}-{k.get('seed', 0)}" for c, k in DIAGNOSED])
+def test_diagnose_fits_nothing_on_the_test_part(case):
+    """The seed S (ellipse/cluster, its period and filter band), the stick-slip
+    fallback, the identification and the model check all read the fit part:
+    noise in the test part moves the reported NRMSE and gains only."""
+    from engine.diagnose import diagnose
+
+    cause, kw = case
+    kw = {k: v for k, v in kw.items() if k != "S_given"}
+    loop = _loop(**kw)
+    split = make_split(loop.n)
+    a = diagnose(loop)
+    b = diagnose(_perturbed(loop, split, seed=3))
+    fa, fb = _diagnosed(a), _diagnosed(b)
+    for k in fa:
+        if k.endswith("fit_part_sim"):
+            for x, y in zip(fa[k], fb[k], strict=True):
+                np.testing.assert_array_equal(x, y)
+        else:
+            assert fa[k] == fb[k], k
+    assert np.isfinite(a.S) and a.S_source in ("ellipse_cluster", "identification")
+    assert a.model_check.baseline.nrmse != b.model_check.baseline.nrmse
