@@ -19,7 +19,7 @@ from engine.identify import identify_hammerstein
 from engine.model_check import Finding, ModelCheck, check_model
 from engine.split import Split, make_split
 from engine.types import Loop
-from tests.engine.test_model_check import HIDDEN, _loop
+from tests.engine.test_model_check import HIDDEN, N, _loop, closed_loop, setpoint_steps
 
 # --------------------------------------------------------------------------- Split itself
 
@@ -89,7 +89,10 @@ def _perturbed(loop: Loop, split: Split, seed: int) -> Loop:
     m = split.test_of(pv).size
     pv[split.test] = np.nanmean(pv) + 3.0 * np.nanstd(pv) * rng.standard_normal(m)
     op[split.test] = np.clip(50.0 + 20.0 * rng.standard_normal(m), 0.0, 100.0)
-    return Loop(pv=pv, op=op, ts=loop.ts, name=loop.name)
+    mv = None if loop.mv is None else loop.mv.copy()
+    if mv is not None:
+        mv[split.test] = np.clip(50.0 + 20.0 * rng.standard_normal(m), 0.0, 100.0)
+    return Loop(pv=pv, op=op, mv=mv, ts=loop.ts, name=loop.name)
 
 
 def _fitted(mc: ModelCheck) -> dict:
@@ -179,21 +182,35 @@ def _diagnosed(d) -> dict:
 
 
 #: loops diagnose sends through the seed quantification, the identification and the
-#: model check: sticky valves with and without a slip on three processes, and a
-#: sticky valve under a load
-DIAGNOSED = [HIDDEN[i] for i in (0, 1, 3, 4)]
+#: model check: sticky valves with and without a slip on three processes, a sticky
+#: valve under a load; and a sticky valve under setpoint steps without a regular
+#: cycle, whose S comes from the stuck-then-slip episodes (of PV; with the valve
+#: position given, of MV)
+STEPS = dict(process="thesis", tuning=1, S=3.0, sp_range=(-5, 5), every=500, seed=5)
+DIAGNOSED = ([(c, k, False) for c, k in (HIDDEN[i] for i in (0, 1, 3, 4))]
+             + [("stickslip", STEPS, False), ("stickslip_mv", STEPS, True)])
 
 
-@pytest.mark.parametrize("case", DIAGNOSED, ids=[f"{c}-{k['process']}-{k.get('seed', 0)}" for c, k in DIAGNOSED])
+def _diagnosed_loop(kw: dict, with_mv: bool) -> Loop:
+    if not with_mv:
+        return _loop(**kw)
+    kw = dict(kw)
+    sp = setpoint_steps(N, *kw.pop("sp_range"), kw.pop("every"), kw["seed"])
+    op, pv, mv = closed_loop(sp=sp, **kw)
+    return Loop(pv=pv, op=op, mv=mv, ts=1.0, name="sim")
+
+
+@pytest.mark.parametrize("case", DIAGNOSED, ids=[f"{c}-{k['process']}-{k.get('seed', 0)}" + ("-mv" if m else "")
+                                                 for c, k, m in DIAGNOSED])
 def test_diagnose_fits_nothing_on_the_test_part(case):
     """The seed S (ellipse/cluster, its period and filter band), the stick-slip
     fallback, the identification and the model check all read the fit part:
     noise in the test part moves the reported NRMSE and gains only."""
     from engine.diagnose import diagnose
 
-    cause, kw = case
+    cause, kw, with_mv = case
     kw = {k: v for k, v in kw.items() if k != "S_given"}
-    loop = _loop(**kw)
+    loop = _diagnosed_loop(kw, with_mv)
     split = make_split(loop.n)
     a = diagnose(loop)
     b = diagnose(_perturbed(loop, split, seed=3))
@@ -204,5 +221,7 @@ def test_diagnose_fits_nothing_on_the_test_part(case):
                 np.testing.assert_array_equal(x, y)
         else:
             assert fa[k] == fb[k], k
-    assert np.isfinite(a.S) and a.S_source in ("ellipse_cluster", "identification")
+    # the path the case is for was taken
+    expected = {"stickslip": ("stickslip",), "stickslip_mv": ("stickslip_mv",)}
+    assert np.isfinite(a.S) and a.S_source in expected.get(cause, ("ellipse_cluster", "identification"))
     assert a.model_check.baseline.nrmse != b.model_check.baseline.nrmse
