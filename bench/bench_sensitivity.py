@@ -29,7 +29,10 @@ setting (detectors, the model check) are listed, flagged or not.
 
 Run: ``.venv/bin/python bench/bench_sensitivity.py`` (a subset: every suite,
 the sweeps subsampled, 3 loops per test-family class; about 10 minutes on one
-core); ``--all`` for every development loop and the whole test family (hours).
+core); ``--all`` for every development loop and the whole test family (hours): split it
+with ``--shard I/K --save PATH`` over K processes (each writes its outcomes after
+every loop) and print the table with ``--merge PATH.dev PATH.test ...`` (of the
+loops finished so far, counted in the head).
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ import dataclasses
 import hashlib
 import math
 import pathlib
+import pickle
 import sys
 import time
 from collections.abc import Callable
@@ -238,12 +242,30 @@ def run_loop(name: str, loop: Loop, dknobs: list[Knob], mknobs: list[Knob]) -> O
     return out
 
 
-def run_set(title: str, loops: list[tuple[str, Loop]], dknobs: list[Knob], mknobs: list[Knob]) -> list[Outcome]:
+def interleaved(loops: list[tuple[str, Loop]]) -> list[tuple[str, Loop]]:
+    """The loops round-robin over their suites (test: classes), the name's part
+    before ": ", each in its own order: a run stopped early (or one shard of
+    it) has measured every suite in proportion."""
+    groups: dict[str, list[tuple[str, Loop]]] = {}
+    for item in loops:
+        groups.setdefault(item[0].split(": ", 1)[0], []).append(item)
+    keyed = [((i + 0.5) / len(g), j, item) for j, g in enumerate(groups.values()) for i, item in enumerate(g)]
+    return [item for *_, item in sorted(keyed, key=lambda x: (x[0], x[1]))]
+
+
+def run_set(title: str, loops: list[tuple[str, Loop]], dknobs: list[Knob], mknobs: list[Knob],
+            save: pathlib.Path | None = None, total: int | None = None) -> list[Outcome]:
+    """Every loop's outcome; with ``save``, the outcomes so far are written
+    after each loop (for ``--merge``: a long run can be read before it ends)."""
     t0 = time.perf_counter()
     res = []
     for i, (name, loop) in enumerate(loops):
         res.append(run_loop(name, loop, dknobs, mknobs))
         print(f"  {title} {i + 1}/{len(loops)} {time.perf_counter() - t0:6.0f} s {name}", file=sys.stderr)
+        if save is not None:
+            tmp = save.with_suffix(".tmp")
+            tmp.write_bytes(pickle.dumps({"set": title, "total": total or len(loops), "outcomes": res}))
+            tmp.replace(save)
     return res
 
 
@@ -294,26 +316,62 @@ def print_margin_check(dev: list[Outcome], dknobs: list[Knob]) -> None:
             print(f"  marginal {r.name} ({r.verdict}): {'; '.join(r.reasons)}")
 
 
-def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--all", action="store_true", help="every development loop and the whole test family")
-    ap.add_argument("--no-test", action="store_true", help="development loops only")
-    args = ap.parse_args(argv)
-    _install_memo()
+def report(dev: list[Outcome], test: list[Outcome], head: str) -> None:
+    """The table, the marginal flag's check and the test loops flagged."""
     dknobs, dskip = knobs(DiagnoseConfig(), "DiagnoseConfig")
     mknobs, mskip = knobs(ModelCheckConfig(), "ModelCheckConfig")
-    t0 = time.perf_counter()
-    diagnose(dev_loops(False)[0][1])  # numba compile/load outside the timings
-    dev = run_set("dev", dev_loops(args.all), dknobs, mknobs)
-    test = [] if args.no_test else run_set("test", test_loops(args.all), dknobs, mknobs)
-    print(f"threshold sensitivity: each setting at -10 % / +10 %; {len(dev)} development loops "
-          f"({'all' if args.all else 'subset: every suite, sweeps subsampled ' + str(DEV_STRIDE)}), "
-          f"{len(test)} test-family loops ({'all' if args.all else f'{TEST_PER_CLASS} per class'}); "
-          f"{time.perf_counter() - t0:.0f} s")
+    print(head)
     print(f"not moved (flags, names, grids): DiagnoseConfig {', '.join(dskip)}; ModelCheckConfig {', '.join(mskip)}")
     print_table(dev, test, dknobs + mknobs)
     print_margin_check(dev, dknobs)
     print(f"\ntest-family loops flagged marginal: {sum(r.marginal for r in test)} of {len(test)}")
+
+
+def merge(paths: list[str]) -> None:
+    """The report of saved runs (``--save``), shards and sets together; a run
+    still going counts the loops it has finished, and the head says so."""
+    sets: dict[str, list[Outcome]] = {"dev": [], "test": []}
+    totals: dict[str, int] = {"dev": 0, "test": 0}
+    for p in paths:
+        d = pickle.loads(pathlib.Path(p).read_bytes())
+        sets[d["set"]].extend(d["outcomes"])
+        totals[d["set"]] += d["total"]
+    report(sets["dev"], sets["test"],
+           f"threshold sensitivity (merged from {len(paths)} saved runs): each setting at -10 % / +10 %; "
+           f"{len(sets['dev'])} of {totals['dev']} development loops, "
+           f"{len(sets['test'])} of {totals['test']} test-family loops measured")
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--all", action="store_true", help="every development loop and the whole test family")
+    ap.add_argument("--no-test", action="store_true", help="development loops only")
+    ap.add_argument("--no-dev", action="store_true", help="test-family loops only")
+    ap.add_argument("--shard", default="0/1", help="I/K: every K-th loop from the I-th (suites interleaved)")
+    ap.add_argument("--save", help="write the outcomes after each loop to PATH.dev / PATH.test (for --merge)")
+    ap.add_argument("--merge", nargs="+", metavar="PATH", help="print the report of saved runs and exit")
+    args = ap.parse_args(argv)
+    if args.merge:
+        merge(args.merge)
+        return
+    i, k = (int(x) for x in args.shard.split("/"))
+    _install_memo()
+    dknobs, _ = knobs(DiagnoseConfig(), "DiagnoseConfig")
+    mknobs, _ = knobs(ModelCheckConfig(), "ModelCheckConfig")
+    t0 = time.perf_counter()
+    diagnose(dev_loops(False)[0][1])  # numba compile/load outside the timings
+    runs = {}
+    for title, skip, loops in (("dev", args.no_dev, dev_loops), ("test", args.no_test, test_loops)):
+        mine = [] if skip else interleaved(loops(args.all))[i::k]
+        save = pathlib.Path(f"{args.save}.{title}") if args.save and mine else None
+        runs[title] = run_set(title, mine, dknobs, mknobs, save)
+    dev, test = runs["dev"], runs["test"]
+    report(dev, test,
+           f"threshold sensitivity: each setting at -10 % / +10 %; {len(dev)} development loops "
+           f"({'all' if args.all else 'subset: every suite, sweeps subsampled ' + str(DEV_STRIDE)}"
+           f"{f', shard {args.shard}' if k > 1 else ''}), "
+           f"{len(test)} test-family loops ({'all' if args.all else f'{TEST_PER_CLASS} per class'}); "
+           f"{time.perf_counter() - t0:.0f} s")
 
 
 if __name__ == "__main__":
