@@ -510,16 +510,21 @@ class _Tests:
     ss: StickSlipResult | None
     ss_mv: StickSlipResult | None
     linear: Discrimination | None = None
+    sp_steps: disc.StepReading | None = None
 
     @property
     def pv_frozen(self) -> bool:
-        return bool(self.ss is not None and self.ss.pv_frozen)
+        """PV never moves while OP travels, or answers none of the setpoint's steps."""
+        return bool((self.ss is not None and self.ss.pv_frozen)
+                    or (self.sp_steps is not None and self.sp_steps.unanswered))
 
     @property
     def maybe_sticky(self) -> bool:
-        """Oscillating, or with stuck-then-slip episodes: worth a valve model."""
+        """Oscillating, with stuck-then-slip episodes or setpoint steps answered
+        late: worth a valve model."""
         return (self.oscillating or (self.ss is not None and self.ss.count > 0)
-                or (self.ss_mv is not None and self.ss_mv.count > 0))
+                or (self.ss_mv is not None and self.ss_mv.count > 0)
+                or (self.sp_steps is not None and self.sp_steps.says == "stiction"))
 
 
 def _discriminators(op: np.ndarray, pv: np.ndarray, e: np.ndarray, period: float, integrating: bool,
@@ -608,7 +613,10 @@ def _run_tests(loop: Loop, pv: np.ndarray, op: np.ndarray, e: np.ndarray, mv: np
     linear = (_run(failures, "linear_relation", disc.linear_relation, op, e,
                    cycle if np.isfinite(cycle) else None, threshold=cfg.linear_relation_threshold)
               if not (ss is not None and ss.pv_frozen) else None)
-    return _Tests(osc, oscillating, period, swing, bic, yam, quant, dres, ctrl_phase, ss, ss_mv, linear)
+    # the setpoint's steps read as bench tests (a recorded SP only; e = SP - PV)
+    sp_steps = (_run(failures, "sp_step_response", disc.setpoint_step_response, op, pv, pv + e)
+                if loop.sp is not None and not (ss is not None and ss.pv_frozen) else None)
+    return _Tests(osc, oscillating, period, swing, bic, yam, quant, dres, ctrl_phase, ss, ss_mv, linear, sp_steps)
 
 
 def _evidence(t: _Tests, n: int, integrating: bool, quality: QualityReport | None,
@@ -624,7 +632,7 @@ def _evidence(t: _Tests, n: int, integrating: bool, quality: QualityReport | Non
         rows.append(evi.horch_evidence(d, cfg) if k == "horch_xcorr" else evi.shape_evidence(k, d))
     if t.ss_mv is not None:
         rows.append(evi.stickslip_mv_evidence(t.ss_mv, cfg))
-    if t.ss is not None and not t.ss.pv_frozen:
+    if t.ss is not None and not t.pv_frozen:
         level_fit = t.dres.get("level_curve_fit")
         sine_pv = integrating and level_fit is not None and level_fit.says == "no_stiction"
         rows.append(evi.stickslip_evidence(t.ss, oscillating=t.oscillating, period=t.period, n=n,
@@ -632,6 +640,8 @@ def _evidence(t: _Tests, n: int, integrating: bool, quality: QualityReport | Non
         rows.append(evi.stickslip_ramp_evidence(t.ss, sine_pv=sine_pv, cfg=cfg))
     if t.linear is not None:
         rows.append(evi.linear_relation_evidence(t.linear, cfg))
+    if t.sp_steps is not None:
+        rows.append(evi.sp_step_evidence(t.sp_steps, cfg))
     sat = quality.saturation_share if quality is not None else 0.0
     return evi.silence_saturated([r for r in rows if r is not None], sat, cfg)
 
@@ -850,8 +860,11 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None, *, controller: PI
 
     t = _run_tests(loop, pv, op, e, mv, cfg, failures)
     ev = _evidence(t, loop.n, loop.loop_type == "level", quality, cfg)
-    if t.ss is not None and t.pv_frozen:
+    if t.ss is not None and t.ss.pv_frozen:
         warnings.append(t.ss.reason)
+    elif t.sp_steps is not None and t.sp_steps.unanswered:
+        warnings.append(f"PV answers {t.sp_steps.answered} of {t.sp_steps.readable} setpoint steps while OP "
+                        "travels through them: check the instrument (stuck valve or dead transmitter)")
 
     # the one split of the record (CONTRACT section 4): everything below that
     # fits or chooses a model gets it

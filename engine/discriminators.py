@@ -17,6 +17,9 @@ level_curve_fit_index -- trapezoid (piecewise-linear) against sine fit of PV's h
                       cycles of an integrating (level) loop.
 level_kink_kurtosis -- kurtosis of PV's curvature of an integrating loop: kinks
                       between ramps (sticky valve) or a sinusoid.
+linear_relation    -- OP and the error one in-phase linear relation (a witness against).
+setpoint_step_response -- the setpoint steps as bench tests: steps answered late
+                      while OP creeps (a witness for, and a direct S).
 
 Every function returns a :class:`Discrimination` with the figure, the
 thresholds, and what the figure says ("stiction", "no_stiction" or "n/a").
@@ -42,6 +45,8 @@ __all__ = [
     "level_curve_fit_index",
     "level_kink_kurtosis",
     "linear_relation",
+    "setpoint_step_response",
+    "StepReading",
     "half_cycles",
     "controller_phase",
 ]
@@ -827,6 +832,7 @@ def linear_relation(
     threshold: float = 0.95,
     power_share: float = 0.9,
     min_cycles: float = 2.0,
+    static_r2: float = 0.99,
 ) -> Discrimination:
     """OP and PV moving together as one linear relation: a witness against stiction.
 
@@ -844,7 +850,10 @@ def linear_relation(
         Both figures must reach it for "no_stiction".
     min_cycles : float
         Cycles the record must hold (else "n/a": over one long swing any two
-        signals that follow it draw a line).
+        signals that follow it draw a line), unless OP is a static copy of the
+        error, line R^2 >= ``static_r2`` (proportional-only control: a PI's
+        integral action lags a quarter period, R^2 1 / (1 + r^2) with r its
+        share at the swing, so 0.99 leaves r <= 0.1).
     power_share : float
         The loop's frequencies: the bins holding this share of the error's
         power (largest first).
@@ -899,13 +908,21 @@ def linear_relation(
     if not (sx > 0 and sy > 0):
         return _na("linear_relation", thr, "OP or the control error does not move: no relation to read")
     n = x.size
-    if period_samples is not None and np.isfinite(period_samples) and n < min_cycles * period_samples:
-        # one long swing makes any two signals that follow it a line
-        return _na("linear_relation", thr, f"the record holds under {min_cycles:g} cycles of "
-                   f"{period_samples:.0f} samples: too few to show OP following PV all the time")
     xc, yc = x - x.mean(), y - y.mean()
     sxy, sxx, syy = float(xc @ yc), float(xc @ xc), float(yc @ yc)
     r2 = sxy * sxy / (sxx * syy) if sxx > 0 and syy > 0 else 0.0
+    if period_samples is not None and np.isfinite(period_samples) and n < min_cycles * period_samples:
+        # One long swing makes any two signals that follow it a line, up to
+        # the integral action's quarter-period lag: only OP a static copy of
+        # the error (R^2 >= static_r2: integral action under a tenth of the
+        # proportional at the swing) is read, proportional-only control.
+        if r2 >= static_r2:
+            return Discrimination("linear_relation", r2, thr, "no_stiction",
+                                  f"OP a static copy of the control error over the record (line R^2 {r2:.3f}): "
+                                  "proportional-only control, so no hold of PV while OP travels can be read "
+                                  "here", 1)
+        return _na("linear_relation", thr, f"the record holds under {min_cycles:g} cycles of "
+                   f"{period_samples:.0f} samples: too few to show OP following PV all the time")
     cyc = 4.0 * period_samples if period_samples is not None and np.isfinite(period_samples) else 256.0
     nperseg = int(min(max(256.0, cyc), max(64, n // 8)))
     nperseg = min(nperseg, n)
@@ -926,3 +943,152 @@ def linear_relation(
            if says == "no_stiction" else
            f"PV-OP not one in-phase linear relation (line R^2 {r2:.2f}, in-phase coherence {msc:.2f})")
     return Discrimination("linear_relation", value, thr, says, why, int(n // nperseg))
+
+
+@dataclass(frozen=True)
+class StepReading(Discrimination):
+    """:class:`Discrimination` of the setpoint steps, with the count behind it.
+
+    Attributes
+    ----------
+    readable : int
+        Setpoint steps large against PV's spread before them.
+    answered : int
+        Of those, the steps PV covered ``fraction`` of before the next one.
+    ignored : int
+        Readable steps PV never answered while OP travelled through them.
+    """
+
+    readable: int = 0
+    answered: int = 0
+    ignored: int = 0
+
+    @property
+    def unanswered(self) -> bool:
+        """PV answers none of three or more readable setpoint steps, at most one
+        in four, while OP travels through them: a valve stuck for good or a dead
+        transmitter (issue 17 class 4), not a loop whose valve can be judged."""
+        return self.readable >= 3 and self.answered * 4 <= self.readable and self.ignored * 2 >= self.readable
+
+
+def setpoint_step_response(
+    op: ArrayLike,
+    pv: ArrayLike,
+    sp: ArrayLike,
+    *,
+    fraction: float = 0.25,
+    min_step_sigmas: float = 4.0,
+    late_factor: float = 3.0,
+    min_late: int = 2,
+    creep_sigmas: float = 4.0,
+) -> StepReading:
+    """The setpoint steps read as bench tests: how long PV waits, and how far OP travels meanwhile.
+
+    Parameters
+    ----------
+    op, pv, sp : array_like
+        Controller output, process value and setpoint (gaps interpolated).
+    fraction : float
+        PV has answered a step once it has covered this share of it.
+    min_step_sigmas : float
+        Steps smaller than this many standard deviations of PV before them
+        are not read (the answer would be lost in the noise).
+    late_factor : float
+        A step is answered late when its wait exceeds this many times the
+        shortest wait of the record (plus two smoothing windows).
+    min_late : int
+        Late steps, each with OP creeping while PV held, for "stiction".
+    creep_sigmas : float
+        OP's travel during the late part of the wait must exceed this many OP
+        noise deviations (OP creeping under integral action, not wander).
+
+    Returns
+    -------
+    StepReading
+        ``value`` is the median OP travel between a late step and PV's first
+        move (a direct reading of S, % of OP: the valve moves only once OP
+        has travelled through the band, thesis 3.4.2); "stiction" with
+        ``min_late`` late steps, else "n/a" (never "no_stiction": where every
+        kick clears the band a sticky loop answers alike too). ``n_cycles`` is
+        the number of steps read.
+
+    Notes
+    -----
+    Superposition: in a linear loop the time from a setpoint step to PV
+    covering a fixed share of it is the same for every step, whatever its
+    size or sign (the closed loop's step response scaled by the step).
+    A sticky valve breaks it: where the proportional kick clears the band
+    PV answers after the dead time, elsewhere PV stays flat while OP creeps
+    under integral action until it has travelled S, so some steps are
+    answered many times later than others (the sticky flow loops with
+    setpoint steps and no limit cycle of issue 17: horizontal bands joined
+    by steep flanks in the PV-OP plane). The shortest wait stands for the
+    loop's own dead time and rise.
+    """
+    test = "sp_step_response"
+    thr = (float(late_factor), float(late_factor))
+    u = np.asarray(op, dtype=float)
+    y = np.asarray(pv, dtype=float)
+    r = np.asarray(sp, dtype=float)
+    if not (u.size == y.size == r.size):
+        raise InputError(f"op, pv and sp must have the same length, got {u.size}, {y.size}, {r.size}")
+    if u.size < 50 or not (np.isfinite(r).all() and np.isfinite(y).all() and np.isfinite(u).all()):
+        return StepReading(test, float("nan"), thr, "n/a", "no complete setpoint record to read steps from")
+    sig_u = float(np.median(np.abs(np.diff(u))) / 0.6745 / np.sqrt(2.0))
+    dr = np.abs(np.diff(r))
+    # a step of the setpoint itself (a recorded SP is flat between steps, or
+    # carries its own small noise); whether PV can show the answer is judged below
+    k_all = np.flatnonzero(dr > max(10.0 * float(np.median(dr)), 1e-9 * max(1.0, float(np.ptp(y))))) + 1
+    if k_all.size == 0:
+        return StepReading(test, float("nan"), thr, "n/a", "no setpoint step in the record")
+    w = 7  # PV smoothed over 7 samples: its noise /2.6, a flank still within 3 samples
+    ys = _smooth(y, w)
+    ends = np.append(k_all[1:], y.size)
+    starts = np.insert(k_all[:-1], 0, 0)
+    m = np.minimum(200, k_all - starts)
+    ok = (m >= 5) & (ends - k_all >= 10)
+    # PV's spread before each step (coloured noise and slow wander included: a
+    # difference-based figure misses what a crossing time is jittered by)
+    sig = float(np.median([np.std(y[k - mm:k]) for k, mm in zip(k_all[ok], m[ok], strict=True)])) if ok.any() else 0.0
+    waits, travels, creeps = [], [], []
+    readable = ignored = 0
+    for k, k2, mm in zip(k_all[ok], ends[ok], m[ok], strict=True):
+        d = float(r[k] - r[k - 1])
+        if abs(d) < min_step_sigmas * sig:
+            continue
+        readable += 1
+        ref = float(np.mean(y[k - mm:k]))
+        moved = np.flatnonzero(np.sign(d) * (ys[k:k2] - ref) > max(fraction * abs(d), 2.0 * sig))
+        if moved.size == 0:
+            # not answered before the next step: nothing to time; OP winding
+            # on meanwhile is a valve or transmitter that does not answer
+            ignored += int(float(np.ptp(u[k - 1:k2])) > creep_sigmas * max(sig_u, 1e-12))
+            continue
+        t = int(moved[0])
+        waits.append(t)
+        travels.append(abs(float(u[k + t] - u[k - 1])))
+        creeps.append(abs(float(u[k + t] - u[min(k + 1, k + t)])))
+    counts = {"n_cycles": len(waits), "readable": readable, "answered": len(waits), "ignored": ignored}
+    if len(waits) < 2:
+        why = f"{len(waits)} of {readable} readable setpoint steps answered"
+        if ignored:
+            why += f", {ignored} ignored while OP travelled"
+        return StepReading(test, float("nan"), thr, "n/a", why + ": too few to compare", **counts)
+    wv = np.asarray(waits, float)
+    # the loop's own answer time: the quicker quarter of the steps (a sticky
+    # valve answers late on many of them, noise jitters the rest)
+    w_min = float(np.percentile(wv, 25))
+    late = (wv > late_factor * w_min + 2 * w) & (np.asarray(creeps) > creep_sigmas * max(sig_u, 1e-12))
+    n_late = int(late.sum())
+    if n_late >= min_late:
+        S = float(np.median(np.asarray(travels)[late]))
+        return StepReading(test, S, thr, "stiction",
+                           f"{n_late} of {wv.size} setpoint steps answered late (PV held for up to "
+                           f"{wv.max():.0f} samples against {w_min:.0f} for the quicker quarter) while OP crept "
+                           f"{S:.3g} % before PV moved: the valve moves only once OP has travelled "
+                           "through the band", **counts)
+    # one-sided: steps answered alike clear nothing (a kick that clears the
+    # band answers after the dead time behind a sticky valve too)
+    return StepReading(test, float("nan"), thr, "n/a",
+                       f"{n_late} of {wv.size} setpoint steps answered late (at least {min_late} read "
+                       "stiction)", **counts)

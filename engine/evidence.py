@@ -48,6 +48,7 @@ __all__ = [
     "model_slip_evidence",
     "shape_evidence",
     "silence_saturated",
+    "sp_step_evidence",
     "stickslip_evidence",
     "stickslip_mv_evidence",
     "stickslip_ramp_evidence",
@@ -56,15 +57,16 @@ __all__ = [
 ]
 
 #: Tests that observe the valve's stick-slip directly (the measured valve
-#: position, or a long clean OP ramp with PV frozen): one suffices.
-DIRECT_TESTS = ("stickslip_mv", "stickslip_ramp")
+#: position, a long clean OP ramp with PV frozen, setpoint steps answered only
+#: once OP has crept through the band): one suffices.
+DIRECT_TESTS = ("stickslip_mv", "stickslip_ramp", "sp_step_response")
 #: Tests that read stiction off the cycle's shape (nonlinearity, asymmetry,
 #: triangle/relay fits, the OP-PV phase): any other relay in the loop, such as
 #: OP clipped at its limits, makes the same shape.
 #: Readings that need PV to hold while OP travels: where OP follows the error
 #: as one in-phase linear relation (proportional-only or averaging control)
 #: no such hold can occur, so these read the controller, not the valve.
-HOLD_TESTS = ("stickslip", "stickslip_ramp", "model_slip_jump", "yamashita")
+HOLD_TESTS = ("stickslip", "stickslip_ramp", "model_slip_jump", "yamashita", "sp_step_response")
 SHAPE_TESTS = ("bicoherence", "bicoherence_cubic", "area_ratio", "curve_fit_index", "op_curve_fit", "horch_xcorr",
                "level_curve_fit", "level_kink_kurtosis")
 
@@ -158,7 +160,8 @@ class DiagnoseConfig:
     direct_weight : float
         Weight of a direct observation of the fault (:data:`DIRECT_TESTS` and
         the stuck valve): two tests' worth, so one reaches ``stiction_score``
-        (stickslip_mv 9eae956, stickslip_ramp bd8b79f, valve_stuck 30fb5b6).
+        (stickslip_mv 9eae956, stickslip_ramp bd8b79f, valve_stuck 30fb5b6,
+        sp_step_response: issue 17).
     ramp_samples, ramp_travel : int, float
         An episode whose stuck phase lasts at least ``ramp_samples`` with OP
         travelling at least ``ramp_travel`` % is a direct reading of stiction
@@ -487,6 +490,12 @@ def stickslip_ramp_evidence(ss: StickSlipResult, *, sine_pv: bool, cfg: Diagnose
     return _vote("stickslip_ramp", "stiction", abs(longest.op_travel), cfg.ramp_travel, cfg.direct_weight,
                  f"OP ramped {longest.op_travel:+.3g} % over {longest.stop - longest.start + 1} "
                  f"samples while PV held, then PV jumped {longest.pv_jump:+.3g}")
+
+
+def sp_step_evidence(d: Discrimination, cfg: DiagnoseConfig) -> Evidence:
+    """Setpoint steps answered late while OP crept: the ISA step test read off
+    the record, a direct reading of S (:func:`engine.discriminators.setpoint_step_response`)."""
+    return _vote("sp_step_response", d.says, d.value, d.threshold[1], cfg.direct_weight, d.reason)
 
 
 def model_slip_evidence(mc: ModelCheck, *, ctrl_phase: float, cfg: DiagnoseConfig) -> Evidence | None:

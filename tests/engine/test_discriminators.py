@@ -245,3 +245,69 @@ def test_linear_relation_needs_cycles_and_motion():
     assert linear_relation(np.full(500, 50.0), e[:500]).says == "n/a"
     with pytest.raises(InputError):
         linear_relation(op, e[:-1])
+
+
+# ----------------------------------------------------------------- setpoint steps (issue 17)
+
+def _step_loop(valve, *, seed=0, n=9000, noise=0.02, slow_integral=20.0):
+    """A flow loop (fast FOPDT) under slow integral action with setpoint steps of
+    mixed size and sign every 500 samples: the sticky flow loops of issue 17's
+    class 1 with ``valve`` a Choudhury valve, their healthy twins with None."""
+    from engine.simulate import PI, fopdt, setpoint_sequence, simulate_loop
+
+    rng = np.random.default_rng(seed)
+    values = np.cumsum(rng.choice([-1.0, 1.0], 17) * rng.uniform(0.5, 3.0, 17))
+    sp = setpoint_sequence(n, [(500.0 * (i + 1), float(v)) for i, v in enumerate(values)])
+    proc = fopdt(1.0, 3.0, 1.0)
+    sim = simulate_loop(proc, PI(0.6, 3.0 * slow_integral, 1.0), valve, n, sp=sp, noise_var=noise**2, rng=seed)
+    return sim.op, sim.pv, sim.sp
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_setpoint_steps_answered_late_behind_a_sticky_valve(seed):
+    """A Choudhury valve (S 2 %, J 0.2 %) under slow integral action: steps whose
+    proportional kick stays inside the band are answered only after OP crept
+    through it, and the OP travel read is S's size."""
+    from engine.discriminators import setpoint_step_response
+    from engine.valves import Choudhury
+
+    op, pv, sp = _step_loop(Choudhury(2.0, 0.2), seed=seed)
+    d = setpoint_step_response(op, pv, sp)
+    assert d.says == "stiction", d.reason
+    assert 0.5 * 2.0 <= d.value <= 2.0 * 2.0
+    assert not d.unanswered
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_setpoint_steps_answered_alike_by_a_healthy_loop(seed):
+    """The same loops with a linear valve: every step answered after the same
+    time (superposition), so the reading never says stiction."""
+    from engine.discriminators import setpoint_step_response
+
+    op, pv, sp = _step_loop(None, seed=seed)
+    d = setpoint_step_response(op, pv, sp)
+    assert d.says == "n/a", d.reason
+    assert d.answered >= 10 and not d.unanswered
+
+
+def test_setpoint_steps_ignored_by_a_stuck_valve():
+    """A valve stuck for good (a band larger than OP's whole travel): PV is
+    noise only, answers no step while OP winds through them: unanswered."""
+    from engine.discriminators import setpoint_step_response
+    from engine.valves import Choudhury
+
+    op, pv, sp = _step_loop(Choudhury(400.0, 0.0), seed=3)
+    d = setpoint_step_response(op, pv, sp)
+    assert d.unanswered, d.reason
+    assert d.says == "n/a"
+
+
+def test_setpoint_step_response_without_steps_is_na():
+    from engine.discriminators import setpoint_step_response
+
+    rng = np.random.default_rng(0)
+    pv = rng.normal(size=2000)
+    d = setpoint_step_response(50 + 0.1 * pv, pv, np.zeros(2000))
+    assert d.says == "n/a" and not d.unanswered
+    with pytest.raises(InputError):
+        setpoint_step_response(np.zeros(10), np.zeros(11), np.zeros(10))
