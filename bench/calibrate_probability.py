@@ -11,7 +11,9 @@ out) on the features of :func:`engine.probability.features`: one indicator per t
 Prints the coefficients as the Python literal of the constant, a reliability table (observed
 sticky share per probability bin) and the verdict figures at the chosen p_lo / p_hi.
 
-Run: ``.venv/bin/python bench/calibrate_probability.py --collect --fit``
+Run: ``.venv/bin/python bench/calibrate_probability.py --collect --fit``; ``--only F1,F2`` fits
+those features' coefficients alone with the rest of the calibrated model held fixed (a new row's
+weight without refitting the others).
 (``--per-class N`` development-family loops a class, default 12; ``--cache FILE``).
 """
 
@@ -31,7 +33,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 from bench_isdb import SUITES  # noqa: E402
-from dev_family import dev_family  # noqa: E402
+from dev_family import DEV_CLASSES, dev_family  # noqa: E402
 
 from engine.diagnose import diagnose  # noqa: E402
 from engine.probability import FEATURES, features  # noqa: E402
@@ -53,10 +55,11 @@ def _record(group: str, name: str, loop, label: str) -> dict:
             "verdict": d.verdict}
 
 
-def collect(per_class: int, cache: pathlib.Path, only: list[str] | None = None) -> list[dict]:
+def collect(per_class: int, cache: pathlib.Path, only: list[str] | None = None,
+            dev_classes: tuple[str, ...] = DEV_CLASSES) -> list[dict]:
     out = []
     t0 = time.perf_counter()
-    groups = [(s, SUITES[s]) for s in SUITES] + [("dev_family", lambda: dev_family(per_class))]
+    groups = [(s, SUITES[s]) for s in SUITES] + [("dev_family", lambda: dev_family(per_class, dev_classes))]
     groups = [g for g in groups if only is None or g[0] in only]
     for group, make in groups:
         for name, loop, label in make():
@@ -99,6 +102,21 @@ def fit_logistic(X: np.ndarray, y: np.ndarray, l2: float) -> tuple[float, np.nda
     return float(w[0]), w[1:]
 
 
+def fit_new(X: np.ndarray, y: np.ndarray, offset: np.ndarray, l2: float) -> np.ndarray:
+    """Newton for the coefficients of new features only, the calibrated model's logit held fixed
+    as the offset (a row added to the evidence table, its weight fitted without refitting the rest)."""
+    w = np.zeros(X.shape[1])
+    for _ in range(100):
+        p = 1.0 / (1.0 + np.exp(-(offset + X @ w)))
+        g = X.T @ (y - p) - l2 * w
+        H = (X * (p * (1 - p))[:, None]).T @ X + l2 * np.eye(X.shape[1])
+        step = np.linalg.solve(H, g)
+        w += step
+        if np.max(np.abs(step)) < 1e-8:
+            break
+    return w
+
+
 def reliability(p: np.ndarray, y: np.ndarray) -> None:
     print("\nreliability (development): bin, loops, mean P, observed sticky share")
     for a, b in ((0, .2), (.2, .4), (.4, .6), (.6, .8), (.8, 1.0001)):
@@ -125,17 +143,35 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--cache", type=pathlib.Path, action="append",
                     help=f"cache file(s) (default {CACHE}); --collect writes the first")
     ap.add_argument("--groups", help="comma-separated suites (and dev_family) to collect; default all")
+    ap.add_argument("--dev-classes", default=",".join(DEV_CLASSES), help="development-family classes collected")
     ap.add_argument("--l2", type=float, default=1.0)
     ap.add_argument("--p-lo", type=float, default=0.35)
     ap.add_argument("--p-hi", type=float, default=0.65)
+    ap.add_argument("--only", help="comma-separated features to fit alone, the calibrated model "
+                    "(engine.probability.STICTION_MODEL) held fixed for the rest")
     args = ap.parse_args(argv)
     caches = args.cache or [CACHE]
     only = args.groups.split(",") if args.groups else None
-    recs = (collect(args.per_class, caches[0], only) if args.collect else
-            [r for c in caches for r in json.loads(c.read_text())])
+    recs = (collect(args.per_class, caches[0], only, tuple(args.dev_classes.split(","))) if args.collect else
+            list({r["name"]: r for c in caches for r in json.loads(c.read_text())}.values()))
     if not args.fit:
         return
     X, y = _design(recs)
+    if args.only:
+        from engine.probability import STICTION_MODEL as M
+
+        new = args.only.split(",")
+        cols = [FEATURES.index(k) for k in new]
+        fixed = np.array([0.0 if k in new else M.coef.get(k, 0.0) for k in FEATURES])
+        off = M.intercept + X @ fixed
+        w_new = fit_new(X[:, cols], y, off, args.l2)
+        print(f"{len(y)} development loops ({int(y.sum())} sticky), L2 {args.l2}; the rest of the model fixed")
+        print("coef: " + ", ".join(f'"{k}": {v:.3f} ({int(X[:, c].sum())} loops)'
+                                   for k, v, c in zip(new, w_new, cols, strict=True)))
+        p = 1.0 / (1.0 + np.exp(-(off + X[:, cols] @ w_new)))
+        reliability(p, y)
+        verdict_figures(p, y, args.p_lo, args.p_hi)
+        return
     b0, w = fit_logistic(X, y, args.l2)
     print(f"{len(y)} development loops ({int(y.sum())} sticky, {int((1 - y).sum())} healthy), "
           f"L2 {args.l2}")

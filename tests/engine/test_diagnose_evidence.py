@@ -21,6 +21,7 @@ from engine.evidence import (
     horch_evidence,
     model_slip_evidence,
     silence_saturated,
+    sp_step_evidence,
     stickslip_evidence,
     stickslip_mv_evidence,
     stickslip_ramp_evidence,
@@ -203,3 +204,14 @@ def test_op_at_its_limits_silences_only_the_shape_tests():
     assert "limit for 20%" in out["area_ratio"].reason
     assert out["horch_xcorr"].says == "no_stiction"  # votes against stiction stand
     assert out["stickslip"].says == "stiction"       # not a shape test
+
+
+def test_setpoint_steps_answered_late_are_a_direct_reading():
+    """Steps answered late while OP crept: one direct test's weight, S as its value;
+    a reading without late steps passes its n/a through (never no_stiction)."""
+    cfg = DiagnoseConfig()
+    late = Discrimination("sp_step_response", 1.8, (3.0, 3.0), "stiction", "4 of 9 steps answered late", 9)
+    row = sp_step_evidence(late, cfg)
+    assert (row.test, row.says, row.value, row.weight) == ("sp_step_response", "stiction", 1.8, cfg.direct_weight)
+    alike = Discrimination("sp_step_response", float("nan"), (3.0, 3.0), "n/a", "0 of 9 steps answered late", 9)
+    assert sp_step_evidence(alike, cfg).says == "n/a"

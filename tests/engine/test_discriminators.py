@@ -240,11 +240,21 @@ def test_linear_relation_never_says_so_for_a_sticky_pi_loop():
 
 
 def test_linear_relation_needs_cycles_and_motion():
-    op, e = _p_only_level(n=1000)
+    # under 2 cycles a PI's OP and error both follow the one swing: not read
+    op, e = _p_only_level(n=1000, ti=60.0)
     assert "under 2 cycles" in linear_relation(op, e, period_samples=800.0).reason
     assert linear_relation(np.full(500, 50.0), e[:500]).says == "n/a"
     with pytest.raises(InputError):
         linear_relation(op, e[:-1])
+
+
+def test_linear_relation_reads_proportional_only_control_on_a_short_record():
+    """Under 2 cycles OP still a static copy of the error sample by sample:
+    proportional-only control is read (issue 17: short P-only level windows
+    whose stick-slip counters voted stiction)."""
+    op, e = _p_only_level(n=1000)
+    d = linear_relation(op, e, period_samples=800.0)
+    assert d.says == "no_stiction" and "static copy" in d.reason
 
 
 # ----------------------------------------------------------------- setpoint steps (issue 17)
