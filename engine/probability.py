@@ -116,7 +116,11 @@ def stiction_probability(evidence: Iterable[Evidence], *, oscillating: bool, swi
 #: 0.303, sticky 0.289; [0, 0.2) 268 loops, mean 0.042, sticky 0.015. p_lo / p_hi 0.35 / 0.65
 #: chosen there: 0.30 / 0.70 left the quiet loops (no vote, no oscillation: P 0.34) inconclusive,
 #: 18 % of the loops; 0.35 / 0.65 gives sticky found 0.826, healthy cleared 0.974, inconclusive
-#: 2.3 %, 1 false alarm of 379.
+#: 2.3 %, 1 false alarm of 379. "sp_step_response:stiction" (issue 17, added after that fit) is
+#: not refitted with the rest: it carries stickslip_ramp's fitted weight, the direct reading it
+#: repeats on setpoint steps (OP creeping through the band while PV holds). Fitted alone with the
+#: rest held fixed (``--only``) on 83 development-family loops it reads 0.93, L2-shrunk: only 5 of
+#: them had the row, all sticky; a full refit over every suite was not run (time).
 STICTION_MODEL = ProbabilityModel(
     intercept=-0.670,
     coef={
