@@ -24,7 +24,7 @@ __all__ = ["FEATURES", "STICTION_MODEL", "ProbabilityModel", "features", "sticti
 #: Tests whose votes enter the probability; Yamashita's is split by the pair it read.
 TESTS = ("bicoherence", "bicoherence_cubic", "yamashita_mv", "yamashita_pv", "horch_xcorr", "area_ratio",
          "curve_fit_index", "op_curve_fit", "level_curve_fit", "level_kink_kurtosis", "stickslip_mv",
-         "stickslip", "stickslip_ramp", "model_slip_jump", "valve_stuck", "linear_relation")
+         "stickslip", "stickslip_ramp", "model_slip_jump", "valve_stuck", "linear_relation", "sp_step_response")
 #: The feature names, in the order of the fit.
 #: (Episodes the stick-slip gates judged chance holds are no feature: fitted as one, they
 #: pushed healthy quiet loops with a few chance holds to P 0.45, undoing the gates'
@@ -116,7 +116,11 @@ def stiction_probability(evidence: Iterable[Evidence], *, oscillating: bool, swi
 #: 0.303, sticky 0.289; [0, 0.2) 268 loops, mean 0.042, sticky 0.015. p_lo / p_hi 0.35 / 0.65
 #: chosen there: 0.30 / 0.70 left the quiet loops (no vote, no oscillation: P 0.34) inconclusive,
 #: 18 % of the loops; 0.35 / 0.65 gives sticky found 0.826, healthy cleared 0.974, inconclusive
-#: 2.3 %, 1 false alarm of 379.
+#: 2.3 %, 1 false alarm of 379. "sp_step_response:stiction" (issue 17, added after that fit) is
+#: not refitted with the rest: it carries stickslip_ramp's fitted weight, the direct reading it
+#: repeats on setpoint steps (OP creeping through the band while PV holds). Fitted alone with the
+#: rest held fixed (``--only``) on 83 development-family loops it reads 0.93, L2-shrunk: only 5 of
+#: them had the row, all sticky; a full refit over every suite was not run (time).
 STICTION_MODEL = ProbabilityModel(
     intercept=-0.670,
     coef={
@@ -143,6 +147,7 @@ STICTION_MODEL = ProbabilityModel(
         "stickslip_ramp:stiction": 1.49,
         "model_slip_jump:stiction": 1.466,
         "linear_relation:no_stiction": -1.19,
+        "sp_step_response:stiction": 1.49,
         "oscillating": -0.702,
         "swing": -0.669,
     },
