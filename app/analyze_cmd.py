@@ -10,7 +10,9 @@ in ``data_quality.warnings``.
 
 Exit status: 0 when every file and loop was read; 2 when some input was
 unusable (one line per bad file or loop on stderr; the rest is still analysed
-and printed).
+and printed). In a run over several files, a file without a single loop column
+(``labels.csv`` beside the loops of a ``*.csv``) is skipped with a one-line note
+naming it: it is not loop data, so it is neither reported as a loop nor an error.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor
 from typing import Any
 
-from app.ingest import IngestError, ReadResult, parse_mapping, read_loops
+from app.ingest import IngestError, NoLoopColumns, ReadResult, parse_mapping, read_loops
 from engine.types import Loop
 
 __all__ = ["run", "analyse_loop", "failed_report", "jsonable"]
@@ -114,13 +116,16 @@ def analyse_loop(loop: Loop, file: str | None = None) -> dict[str, Any]:
 
 
 def _read(path: str, mapping: dict[str, Any] | None, ts: float | None,
-          loop_type: str | None) -> tuple[ReadResult | None, str | None]:
+          loop_type: str | None) -> tuple[ReadResult | None, str | None, bool]:
+    """(result, error, no loop columns at all) of one file."""
     try:
-        return read_loops(path, mapping=mapping, ts=ts, loop_type=loop_type), None
+        return read_loops(path, mapping=mapping, ts=ts, loop_type=loop_type), None, False
+    except NoLoopColumns as exc:
+        return None, str(exc), True
     except IngestError as exc:
-        return None, str(exc)
+        return None, str(exc), False
     except Exception as exc:  # a reader bug must not kill the run either
-        return None, f"file {os.path.basename(path)!r}: could not be read ({type(exc).__name__}: {exc})"
+        return None, f"file {os.path.basename(path)!r}: could not be read ({type(exc).__name__}: {exc})", False
 
 
 def _pool(jobs: int) -> ProcessPoolExecutor:
@@ -206,21 +211,27 @@ def run(args: argparse.Namespace) -> int:
 
         n_read = [0]
 
-        def read_done(i: int, res: tuple[ReadResult | None, str | None]) -> None:
+        def read_done(i: int, res: tuple[ReadResult | None, str | None, bool]) -> None:
             n_read[0] += 1
             if n_files > 1:
                 _log(f"read [{n_read[0]}/{n_files}] {files[i]}")
 
-        def read_lost(i: int, exc: BaseException) -> tuple[None, str]:
+        def read_lost(i: int, exc: BaseException) -> tuple[None, str, bool]:
             return None, (f"file {os.path.basename(files[i])!r}: the reading process died "
-                          f"({type(exc).__name__}); is the file too large for the memory?")
+                          f"({type(exc).__name__}); is the file too large for the memory?"), False
 
         read = _map(ex, _read, [(f, mapping, ts, loop_type) for f in files], read_done, read_lost)
         # the plan: one slot per loop, file order then loop order; failures fill their slot directly
         slots: list[dict[str, Any] | None] = []
         todo: list[tuple[int, Loop, str]] = []
-        for path, (res, err) in zip(files, read, strict=True):
+        skipped = 0
+        for path, (res, err, not_loops) in zip(files, read, strict=True):
             label = os.path.basename(path)
+            if res is None and not_loops and n_files > 1:
+                # not loop data (a labels or notes file matched by the glob): a note, not a loop
+                skipped += 1
+                _log(f"skipped {path}: no loop columns (no PV/OP or <TAG>.PV/<TAG>.OP), not loop data")
+                continue
             if res is None:
                 status = 2
                 _log(str(err))
@@ -234,6 +245,8 @@ def run(args: argparse.Namespace) -> int:
             for lp in res.loops:
                 todo.append((len(slots), lp, path))
                 slots.append(None)
+        if skipped == n_files:
+            status = 2  # nothing but non-loop files: no input was usable
         n_loops = len(todo)
         if n_loops > 1 and jobs > 1:
             if ex is None:

@@ -41,6 +41,7 @@ from engine.types import LOOP_TYPES, MIN_SAMPLES, IngestFlags, Loop
 
 __all__ = [
     "IngestError",
+    "NoLoopColumns",
     "TooManySamples",
     "UploadTooLarge",
     "LoopReadError",
@@ -89,6 +90,11 @@ _WIDE_MAX_GAP = 3.0
 
 class IngestError(ValueError):
     """A file is wholly unusable; the message names the file, the fault and the fix."""
+
+
+class NoLoopColumns(IngestError):
+    """A file without a single loop column (no PV/OP/SP/MV, no <TAG>.PV...): not loop data at
+    all (a labels or notes file beside the loops), which a multi-file run skips."""
 
 
 class TooManySamples(InputError):
@@ -971,7 +977,7 @@ def _wide_specs(d: _Dialect, label: str, name: str | None, roles_map: dict[str, 
         for tag, cols in tagged.items():
             specs.append((tag, cols))
     if not specs:
-        raise IngestError(f"file {label!r}: no column named op/OP or <TAG>.OP found; columns are "
+        raise NoLoopColumns(f"file {label!r}: no column named op/OP or <TAG>.OP found; columns are "
                           f"{_cols(header)}; name the columns t, sp, pv, op (or <TAG>.PV, <TAG>.OP) or pass "
                           "--map '{\"pv\": \"...\", \"op\": \"...\"}'")
     good: list[tuple[str, dict[str, int]]] = []

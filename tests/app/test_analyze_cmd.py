@@ -216,3 +216,20 @@ def test_bad_ts_is_refused(tmp_path, placeholder, capsys):
     f = _csv(tmp_path / "x.csv")
     assert analyze_cmd.run(_args([f], ts=-1.0)) == 2
     assert "--ts" in capsys.readouterr().err
+
+
+def test_a_file_without_loop_columns_is_skipped_not_a_loop(tmp_path, placeholder, capsys):
+    """issue 18 finding 6: ``analyze isdb/*.csv`` picked up labels.csv as a loop "labels" with n = 0
+    and exited 2; a file with no loop column at all is skipped with a note naming it."""
+    good = _csv(tmp_path / "CHEMX.csv")
+    labels = tmp_path / "labels.csv"
+    labels.write_text("loop,ts,n,label,stiction_size,source\nCHEMX,1.0,,stiction,2.0,made up\n")
+    assert analyze_cmd.run(_args([good, labels])) == 0
+    out, err = capsys.readouterr()
+    assert [r["loop"] for r in json.loads(out)["loops"]] == ["CHEMX"]
+    notes = [ln for ln in err.splitlines() if "labels.csv" in ln and "read [" not in ln]
+    assert len(notes) == 1 and "skipped" in notes[0] and "no loop columns" in notes[0]
+    # alone, the same file is unusable input (nothing else to analyse)
+    assert analyze_cmd.run(_args([labels])) == 2
+    capsys.readouterr()
+    assert analyze_cmd.run(_args([labels, tmp_path / "labels.csv"])) == 2
