@@ -23,13 +23,20 @@ def _parser() -> argparse.ArgumentParser:
     a.add_argument("--json", action="store_true", help="print one JSON document on stdout")
     a.add_argument("--jobs", type=int, default=None, help="worker processes (default: all cores)")
 
-    s = sub.add_parser("simulate", help="closed-loop simulation written as a wide CSV")
-    s.add_argument("--model", required=True, choices=["stenman", "choudhury", "kano", "tlbt", "karnopp"])
-    s.add_argument("--S", type=float, default=0.0)
-    s.add_argument("--J", type=float, default=0.0)
-    s.add_argument("--n", type=int, default=2000)
-    s.add_argument("--noise-var", type=float, default=0.0)
-    s.add_argument("--seed", type=int, default=0)
+    s = sub.add_parser("simulate", help="closed-loop simulation written as a wide CSV",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                       description="The thesis loop (section 4.3): G(z) = (1.45z - 1)/(z^4 - 0.8z^3), PI Kc 0.15, "
+                                   "Ti 1 s, ts 1 s, through the chosen valve model; columns t (s), sp, pv, op, mv "
+                                   "(op, mv in % of span).")
+    s.add_argument("--model", required=True, choices=["stenman", "choudhury", "kano", "tlbt", "karnopp"],
+                   help="valve friction model")
+    s.add_argument("--S", type=float, default=0.0, help="stiction band S, %% of valve span")
+    s.add_argument("--J", type=float, default=0.0, help="slip jump J, %% of valve span")
+    s.add_argument("--n", type=int, default=2000, help="samples (ts = 1 s, so also seconds)")
+    s.add_argument("--noise-var", type=float, default=0.0, help="variance of the PV measurement noise, PV units^2 "
+                                                                 "(0: no noise, the run is deterministic)")
+    s.add_argument("--seed", type=int, default=None, help="seed of the noise; has no effect with --noise-var 0 "
+                                                          "(default: 0)")
     s.add_argument("--out", default=None, help="CSV path (default: stdout)")
     s.add_argument("--compensator", default="none",
                    choices=["none", "backlash_inverse", "knocker", "adaptive_inverse"])

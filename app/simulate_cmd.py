@@ -48,12 +48,17 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"--n must be >= 50 samples, got {args.n}")
         if args.noise_var < 0:
             raise InputError(f"--noise-var must be >= 0, got {args.noise_var}")
+        if args.seed is not None and args.noise_var == 0:
+            # the loop has no random part without noise: say so rather than ignore the seed
+            print("loopscope simulate: note: --seed has no effect with --noise-var 0 (the simulation is "
+                  "deterministic); pass --noise-var V for a noisy run whose noise the seed sets", file=sys.stderr)
         process = thesis_process()
         valve = model_from_name(args.model, float(args.S), float(args.J))
         settings = parse_comp_params(list(args.comp_param or []))
         comp = compensator_from_name(args.compensator, ts=process.ts, S=float(args.S), **settings)
         sim = simulate_loop(process, PI(0.15, 1.0, process.ts), valve, int(args.n),
-                            noise_var=float(args.noise_var) or None, compensator=comp, rng=int(args.seed))
+                            noise_var=float(args.noise_var) or None, compensator=comp,
+                            rng=int(args.seed) if args.seed is not None else 0)
     except ValueError as exc:  # InputError is a ValueError
         print(f"loopscope simulate: {exc}", file=sys.stderr)
         return 2

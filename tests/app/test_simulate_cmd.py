@@ -93,3 +93,20 @@ def test_the_installed_command(tmp_path: pathlib.Path):
                            "--out", str(out)], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert out.read_text().splitlines()[0] == "t,sp,pv,op,mv"
+
+
+def test_a_seed_without_noise_is_said_to_have_no_effect_and_help_gives_units(capsys):
+    """issue 18 finding 9: --seed was silently ignored at the default noise 0; --help had no units."""
+    args = ("--model", "kano", "--S", "6", "--J", "4", "--n", "300")
+    rc, a, err = _run(capsys, *args, "--seed", "3")
+    assert rc == 0 and "--seed has no effect with --noise-var 0" in err
+    _, b, err_default = _run(capsys, *args)
+    assert a == b and "--seed" not in err_default  # deterministic, and nothing said when no seed was given
+    _, c, _ = _run(capsys, *args, "--noise-var", "0.1", "--seed", "3")
+    _, d, err_noisy = _run(capsys, *args, "--noise-var", "0.1", "--seed", "4")
+    assert c != d and "no effect" not in err_noisy
+    with pytest.raises(SystemExit):
+        main(["simulate", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for said in ("% of valve span", "(default: 2000)", "PV units^2", "(default: 0.0)", "seed of the noise"):
+        assert said in text, said
