@@ -338,7 +338,7 @@ class KnockerTuning:
     a, tau, hk : np.ndarray
         The candidate settings (one per row, tau and hk in seconds).
     cost : np.ndarray
-        The objective of each candidate.
+        The objective of each candidate (:func:`knocker_cost`; inf where it froze the valve).
     objective : str
         'iae', 'var_pv' or 'var_op'.
     baseline : float
@@ -438,6 +438,12 @@ class AdviceConfig:
         ... and the simulated loop without compensation keeps OP inside its
         limits for all but this share of the window (a windup is not the
         measured loop's cycle).
+    min_valve_motion : float
+        A knocker setting whose simulated valve position varies by less than
+        this fraction of the uncompensated run's var MV has frozen the valve:
+        its quiet PV is a valve that stopped (no control), not a better loop,
+        so it is never the chosen setting (issue 18: ISDB CHEM23's "best"
+        knocker had var MV 8e-12).
     """
 
     n: int | None = None
@@ -456,6 +462,16 @@ class AdviceConfig:
     amplitude_factor: float = float(np.sqrt(2.0))
     period_factor: float = 1.5
     max_saturation: float = 0.05
+    min_valve_motion: float = 1e-3
+
+
+def knocker_cost(cost: np.ndarray, frac_sat: np.ndarray, var_mv: np.ndarray, var_mv_none: float,
+                 cfg: AdviceConfig) -> np.ndarray:
+    """The knocker search's cost per setting: the objective, raised by the share of the
+    window OP spends at a limit (windup is lost control), and infinite where the
+    simulated valve has stopped moving (``var_mv < min_valve_motion * var_mv_none``)."""
+    frozen = ~(np.asarray(var_mv, float) >= cfg.min_valve_motion * var_mv_none)
+    return np.where(frozen, np.inf, np.asarray(cost, float) * (1.0 + 10.0 * np.asarray(frac_sat, float)))
 
 
 def _json_float(x: float) -> float | None:
@@ -1035,10 +1051,15 @@ def advise(loop: Loop, fit: StictionFit | None, controller: PI | None = None, *,
                          noise_var=model.noise_var, skip=skip, rng=model.seed)
     none, inv, kd, ad, low, high = (_prediction(res, i) for i in range(6))
     cost_all = {"iae": res.iae, "var_pv": res.var_pv, "var_op": res.var_op}[cfg.objective]
-    cost = cost_all[6:] * (1.0 + 10.0 * res.frac_sat[6:])  # windup is lost control
-    best = int(np.argmin(cost))
-    tuned = Knocker(float(ga[best]), float(gt[best]), float(gh[best]))
-    kt = _prediction(res, 6 + best)
+    cost = knocker_cost(cost_all[6:], res.frac_sat[6:], res.var_mv[6:], float(res.var_mv[0]), cfg)
+    if np.isfinite(cost).any():
+        best = int(np.argmin(cost))
+        tuned = Knocker(float(ga[best]), float(gt[best]), float(gh[best]))
+        kt = _prediction(res, 6 + best)
+    else:
+        warnings.append("every knocker setting tried freezes the simulated valve (its position stops "
+                        "moving): none is predicted to help; the default pulse is shown")
+        tuned, kt = knock_default, kd
     tuning = KnockerTuning(tuned, ga, gt, gh, cost, cfg.objective, float(cost_all[0]))
 
     # divergence or windup of the compensated model

@@ -337,3 +337,49 @@ def test_the_gate_follows_its_tolerances():
                         disturbances=[Sinusoid(1.0, 100.0)])
     tight = advise(sim.to_loop(), _slow_fit(), PI_SLOW, config=AdviceConfig(var_factor=1.01))
     assert tight.withheld is not None and "allowed 0.99 to 1" in tight.withheld
+
+
+def _freezing(monkeypatch, rows):
+    """simulate_batch of engine.advise, with the knocker grid rows chosen by ``rows(cost)``
+    (indices into the grid) made to look "best" while their valve never moves: var MV 1e-12
+    of the uncompensated run's, IAE and var PV near zero (ISDB CHEM23's knocker, issue 18)."""
+    import dataclasses
+
+    module = importlib.import_module("engine.advise")
+    real = module.simulate_batch
+    frozen: list[np.ndarray] = []
+
+    def batch(*a, **k):  # noqa: ANN002, ANN003, ANN202
+        res = real(*a, **k)
+        if res.k <= 7:  # the model-alone run and the what-if: untouched
+            return res
+        idx = 6 + np.asarray(rows(res.iae[6:]), dtype=int)
+        frozen.append(idx - 6)
+        var_mv, iae, var_pv = res.var_mv.copy(), res.iae.copy(), res.var_pv.copy()
+        var_mv[idx] = 1e-12 * res.var_mv[0]
+        iae[idx], var_pv[idx] = 1e-9, 1e-12
+        return dataclasses.replace(res, var_mv=var_mv, iae=iae, var_pv=var_pv)
+
+    monkeypatch.setattr(module, "simulate_batch", batch)
+    return frozen
+
+
+def test_a_knocker_setting_that_freezes_the_valve_is_never_the_chosen_one(monkeypatch):
+    sim = simulate_loop(P_SLOW, PI_SLOW, Kano(6.0, 3.0), 4000, noise_var=0.01, rng=0)
+    frozen = _freezing(monkeypatch, lambda cost: [int(np.argmax(cost))])  # the worst made "best"
+    adv = advise(sim.to_loop(), _slow_fit())
+    assert adv.withheld is None and frozen
+    (k,) = frozen[0]
+    tn = adv.tuning
+    assert (tn.a[k], tn.tau[k], tn.hk[k]) != (adv.knocker.a, adv.knocker.tau, adv.knocker.hk)
+    assert not np.isfinite(tn.cost[k])
+    assert adv.predicted["knocker"].var_mv > 1e-3 * adv.predicted["none"].var_mv
+
+
+def test_when_every_knocker_freezes_the_valve_none_is_recommended(monkeypatch):
+    sim = simulate_loop(P_SLOW, PI_SLOW, Kano(6.0, 3.0), 4000, noise_var=0.01, rng=0)
+    _freezing(monkeypatch, lambda cost: np.arange(cost.size))
+    adv = advise(sim.to_loop(), _slow_fit())
+    assert adv.knocker == adv.knocker_default
+    assert adv.predicted["knocker"] == adv.predicted["knocker_default"]
+    assert any("freezes the simulated valve" in w for w in adv.warnings)
