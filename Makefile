@@ -13,8 +13,9 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install -q -e '.[test]'
 	touch $@
 
+# `make run PORT=8001` where 8000 is taken (default: LOOPSCOPE_PORT, else 8000)
 run: install
-	$(VENV)/bin/loopscope serve
+	$(VENV)/bin/loopscope serve $(if $(PORT),--port $(PORT))
 
 test: install
 	$(PY) -m mypy engine

@@ -7,7 +7,7 @@ import sys
 import threading
 import time
 
-__all__ = ["run", "run_token", "guarded_protocol"]
+__all__ = ["run", "run_token", "guarded_protocol", "port_in_use"]
 
 
 def _settings(args: argparse.Namespace, **extra: object):  # noqa: ANN202 - app.settings.Settings
@@ -154,14 +154,46 @@ def guarded_protocol(header_timeout_s: float, body_timeout_s: float, per_client:
     return GuardedH11Protocol
 
 
+def port_in_use(host: str, port: int) -> str | None:
+    """Why ``host:port`` cannot be listened on (a one-line message naming the port and the
+    way to choose another), or None when it can. Checked before the app starts its
+    executor: a busy port found by uvicorn after start-up printed Dask tracebacks and took
+    a minute to give up (issue 18)."""
+    import errno
+    import socket
+
+    if port == 0:
+        return None
+    try:
+        infos = socket.getaddrinfo(host or None, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except socket.gaierror as e:
+        return f"cannot listen on {host}:{port}: {e.strerror}; pass --host with a local address"
+    family, kind, proto, _, addr = infos[0]
+    with socket.socket(family, kind, proto) as sock:
+        # as uvicorn binds: SO_REUSEADDR, so only a live listener (not TIME_WAIT) counts as busy
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind(addr)
+        except OSError as e:
+            what = "is in use (another LoopScope or program listens there)" if e.errno == errno.EADDRINUSE \
+                else f"cannot be opened ({e.strerror})"
+            return (f"port {port} on {host} {what}; choose another port: loopscope serve --port {port + 1} "
+                    f"(make run PORT={port + 1}), or LOOPSCOPE_PORT")
+    return None
+
+
 def run(args: argparse.Namespace) -> int:
-    """Serve the API and dashboard until interrupted; 2 on bad settings."""
+    """Serve the API and dashboard until interrupted; 2 on bad settings or a busy port."""
     from app.settings import SettingsError
 
     try:
         settings = _settings(args)
     except SettingsError as e:
         print(f"loopscope serve: {e}", file=sys.stderr)
+        return 2
+    busy = port_in_use(settings.host, settings.port)
+    if busy:
+        print(f"loopscope serve: {busy}", file=sys.stderr)
         return 2
     import uvicorn
 
