@@ -40,8 +40,14 @@ Figure = dict[str, Any]
 
 _C = {"pv": "#0b57d0", "sp": "#1d2127", "op": "#e8710a", "mv": "#6a1b9a", "sim": "#2e7d32",
       "base": "#9e9e9e", "band": "rgba(179,38,30,0.12)", "mark": "#b3261e"}
-_BASE = {"margin": {"l": 55, "r": 15, "t": 20, "b": 45}, "legend": {"orientation": "h", "y": -0.2},
+# the legend above the plot area (below it, it sat on the x-axis title: issue 18)
+_BASE = {"margin": {"l": 55, "r": 15, "t": 20, "b": 45},
+         "legend": {"orientation": "h", "x": 0, "y": 1.02, "xanchor": "left", "yanchor": "bottom"},
          "hovermode": "closest"}
+#: Where a reported S or J comes from (report keys quantification.S_source, J_source).
+SOURCES = {"identification": "Hammerstein fit", "ellipse_cluster": "ellipse + cluster",
+           "stickslip_mv": "valve position episodes", "stickslip": "stuck-then-slip episodes",
+           "model_check": "model check"}
 
 
 def _finite(x: Any) -> bool:
@@ -85,7 +91,10 @@ def phase_figure(ph: Mapping | None) -> Figure | None:
     band = _seq(ph.get("S_band"))
     if len(band) == 2 and all(_finite(v) for v in band) and pv:
         lo, hi = min(pv), max(pv)
-        data.append({"type": "scatter", "mode": "lines", "name": "apparent stiction", "fill": "toself",
+        S_band = ph.get("S_band_S") if _finite(ph.get("S_band_S")) else band[1] - band[0]
+        src = SOURCES.get(str(ph.get("S_band_source")))
+        data.append({"type": "scatter", "mode": "lines", "fill": "toself",
+                     "name": f"apparent stiction band: S {S_band:.2f}" + (f" ({src})" if src else ""),
                      "fillcolor": _C["band"], "line": {"width": 0},
                      "x": [band[0], band[1], band[1], band[0], band[0]], "y": [lo, lo, hi, hi, lo]})
     data.append({"type": "scatter", "mode": "lines", "name": "PV vs OP", "x": ph["op"], "y": ph["pv"],
@@ -294,6 +303,12 @@ def _get(d: Any, path: str) -> Any:
     return d
 
 
+def _sourced(x: Any, source: Any) -> Any:
+    """A figure with where it comes from: "4.98 (Hammerstein fit)"; the figure alone without one."""
+    src = SOURCES.get(str(source))
+    return f"{_fmt(x, 2)} ({src})" if _finite(x) and src else x
+
+
 def _table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
     head = "".join(f"<th>{html.escape(h)}</th>" for h in headers)
     body = "".join("<tr>" + "".join(f"<td>{_fmt(c) if not isinstance(c, str) else html.escape(c)}</td>"
@@ -338,11 +353,22 @@ def export_html(report: Mapping, *, series: Mapping | None = None, history: Sequ
     e = html.escape
     verdict = str(report.get("verdict") or "")
     q = report.get("quantification") or {}
+    unit = "OP units (OP not in %)" if q.get("unit") == "op_units" else "% of OP span"
+    nl = report.get("nonlinearity") or {}
+    decided = {"quadratic": "quadratic coupling (NGI and NLI > 0)", "cubic": "3 f0 coupling (tricoherence)",
+               "quadratic+cubic": "quadratic and 3 f0 coupling"}.get(str(nl.get("decided_by")))
+    period = _get(report, "oscillation.period")
+    no_cycle = period is None and _get(report, "oscillation.swing_period") is None
     facts = [("verdict", verdict.replace("_", " ")), ("cause", str(report.get("cause") or "–").replace("_", " ")),
-             ("S (% of OP span)", q.get("S")), ("S ellipse", q.get("S_ellipse")), ("S cluster", q.get("S_cluster")),
-             ("J (%)", q.get("J")), ("period (s)", _get(report, "oscillation.period")),
+             ("P(stiction)", report.get("probability")),
+             (f"S ({unit})", _sourced(q.get("S"), q.get("S_source"))),
+             ("S ellipse", q.get("S_ellipse")), ("S cluster", q.get("S_cluster")),
+             (f"J ({unit})", _sourced(q.get("J"), q.get("J_source"))),
+             ("period (s)", "none (no regular oscillation)" if no_cycle else period),
              ("slow swing, unconfirmed (s)", _get(report, "oscillation.swing_period")),
              ("NGI", _get(report, "nonlinearity.ngi")), ("NLI", _get(report, "nonlinearity.nli")),
+             ("nonlinear", ("yes, by " + decided if decided else "yes") if nl.get("nonlinear")
+              else nl.get("nonlinear")),
              ("rho1", _get(report, "yamashita.rho1")), ("rho3", _get(report, "yamashita.rho3")),
              ("samples", report.get("n")), ("ts (s)", report.get("ts"))]
     parts = [f"<section><h2>Summary</h2><p class='reason'>{e(str(report.get('reason') or ''))}</p>"
@@ -361,11 +387,19 @@ def export_html(report: Mapping, *, series: Mapping | None = None, history: Sequ
     fig_section("phase", "PV–OP phase plot")
     fig_section("bicoherence", "Bicoherence")
     fig_section("yamashita", "Yamashita")
-    ev = _get(report, "plots.evidence")
+    ev = report.get("evidence") if isinstance(report.get("evidence"), list) and report.get("evidence") \
+        else _get(report, "plots.evidence")
     if isinstance(ev, list) and ev:
         rows = [[str(x.get("test", "")), x.get("value"), x.get("threshold"), str(x.get("says", "")),
-                 "yes" if x.get("agrees") else "no"] for x in ev if isinstance(x, Mapping)]
-        parts.append(f"<section><h2>Evidence</h2>{_table(['test', 'value', 'threshold', 'says', 'agrees'], rows)}</section>")
+                 "–" if x.get("says") == "n/a" else "yes" if x.get("agrees") else "no", str(x.get("reason") or "–")]
+                for x in ev if isinstance(x, Mapping)]
+        p = report.get("probability")
+        rule = (f"<p>The verdict follows from P(stiction) = {_fmt(p, 2)}, calibrated from the weighted votes "
+                f"below (score {_fmt(report.get('score'), 2)}); rows saying n/a do not vote.</p>" if _finite(p) else "")
+        ss_why = _get(report, "stickslip.reason")
+        ss_note = f"<p class='na'>stick-slip: {e(str(ss_why))}</p>" if ss_why else ""
+        parts.append(f"<section><h2>Evidence</h2>{rule}"
+                     f"{_table(['test', 'value', 'threshold', 'says', 'agrees', 'why'], rows)}{ss_note}</section>")
     else:
         parts.append("<section><h2>Evidence</h2><p class='na'>not available</p></section>")
     eps = _get(report, "plots.stickslip.episodes")
@@ -379,6 +413,9 @@ def export_html(report: Mapping, *, series: Mapping | None = None, history: Sequ
     mc_rows = [["baseline", str(_get(mc, "baseline.model") or "–"), _get(mc, "baseline.nrmse")],
                ["final", str(_get(mc, "final.model") or "–"), _get(mc, "final.nrmse")]]
     mc_tab = _table(["", "model", "NRMSE (held-out)"], mc_rows)
+    if _get(mc, "baseline.model") or _get(mc, "final.model"):
+        mc_tab += ("<p class='na'>The S and J inside the model texts are the model check's own refit on the fit "
+                   "part; the report's one S and J, with their sources, are in the summary.</p>")
     if findings:
         mc_tab += _table(["cause", "evidence", "extension", "NRMSE before", "NRMSE after", "gain"],
                          [[str(f.get("cause", "")), str(f.get("evidence") or "–"), str(f.get("extension") or "–"),

@@ -78,6 +78,7 @@ def _compensation(d: LoopDiagnosis, half: float | None) -> dict:
                 "knocker": {"a": None, "tau": None, "hk": None}, "predicted": {}, "measured": None,
                 "simulated": None, "withheld": withheld, "controller_source": None, "loop_model": None}
     bl, kn = comp.backlash_inverse, comp.knocker
+    op_point = _operating_point(d)
     withheld = comp.withheld
     if withheld and comp.loop_model.controller_source == "identified":
         withheld += (f"; with POST /api/v1/loops/{d.loop.name}/tuning {{Kc, Ti, action}} or the what-if "
@@ -88,8 +89,19 @@ def _compensation(d: LoopDiagnosis, half: float | None) -> dict:
                           for k in COMPENSATORS if k in comp.predicted},
             "measured": json_safe(comp.measured.as_dict()), "simulated": json_safe(comp.simulated.as_dict()),
             "withheld": withheld, "controller_source": comp.loop_model.controller_source,
+            # the loop model runs about PV = 0: this puts its PV back in the plant's units
+            "operating_point": op_point,
             # the loop model the prediction simulated, for the what-if route (engine.advise.LoopModel)
             "loop_model": json_safe(comp.loop_model.to_dict()) if comp.loop_model is not None else None}
+
+
+def _operating_point(d: LoopDiagnosis) -> dict:
+    """The measured loop's operating point {pv: mean SP (mean PV without SP), op: mean OP}."""
+    loop = d.loop
+    ref = loop.sp if loop.sp is not None and np.isfinite(loop.sp).any() else loop.pv
+    ref_arr, op_arr = np.asarray(ref, float), np.asarray(loop.op, float)
+    return {"pv": json_safe(np.nanmean(ref_arr)) if np.isfinite(ref_arr).any() else None,
+            "op": json_safe(np.nanmean(op_arr)) if np.isfinite(op_arr).any() else None}
 
 
 def _finding(f: Finding) -> dict:
@@ -105,7 +117,7 @@ def _model(m: ModelStep | None) -> dict:
 
 
 def _phase_plot(d: LoopDiagnosis) -> dict:
-    loop, q, S = d.loop, d.quantification, d.S
+    loop, q, S = d.loop, d.quantification, reported_S(d)
     ellipse = None
     if q is not None and q.ellipse is not None:
         ell = q.ellipse
@@ -119,7 +131,11 @@ def _phase_plot(d: LoopDiagnosis) -> dict:
     centre = float(np.nanmean(op_arr)) if np.isfinite(op_arr).any() else float("nan")
     return {"op": _down(op_seg), "pv": _down(pv_seg), "ellipse": ellipse,
             "clusters": json_safe(clusters.reshape(-1, 2)) if len(clusters) else [],
-            "S_band": json_safe([centre - S / 2, centre + S / 2]) if math.isfinite(S) else None}
+            # the band is the reported S about the mean OP; its source named (it may be wider
+            # than the ellipse, which measures only the fundamental: issue 18)
+            "S_band": json_safe([centre - S / 2, centre + S / 2]) if math.isfinite(S) else None,
+            "S_band_S": json_safe(S) if math.isfinite(S) else None,
+            "S_band_source": (d.S_source or None) if math.isfinite(S) else None}
 
 
 def _bicoherence_plot(b: BicoherenceResult | None) -> dict | None:
@@ -160,7 +176,7 @@ def plots_from_diagnosis(d: LoopDiagnosis) -> dict:
         yam = {"counts": json_safe(y.counts), "rho1": json_safe(y.rho1), "rho3": json_safe(y.rho3),
                "threshold": json_safe(y.threshold)}
     evidence = [{"test": e.test, "value": json_safe(e.value), "threshold": json_safe(e.threshold),
-                 "says": e.says, "agrees": bool(e.agrees)} for e in d.evidence]
+                 "says": e.says, "agrees": bool(e.agrees), "reason": e.reason} for e in d.evidence]
     eps = []
     for ss in (d.stickslip_mv, d.stickslip):
         if ss is not None and ss.count:
@@ -184,6 +200,42 @@ def _stickslip_reason(d: LoopDiagnosis, ss: StickSlipResult | None) -> str | Non
     return rows[0] if rows else ss.reason
 
 
+def reported_S(d: LoopDiagnosis) -> float:
+    """The report's one S: NaN (null) on a loop judged free of stiction, where no stick band
+    applies (the ellipse's width there is S_ellipse, reported as such)."""
+    return d.S if d.verdict != "no_stiction" and math.isfinite(d.S) else float("nan")
+
+
+def _S_unit(d: LoopDiagnosis) -> str:
+    """The unit of S and J from the data: % of span only where OP is in 0-100 %."""
+    flags = d.quality.flags if d.quality is not None else frozenset()
+    return "op_units" if "op_not_percent" in flags else "%"
+
+
+def _J(d: LoopDiagnosis) -> tuple[float, str | None]:
+    """The report's one J and where it comes from (``LoopDiagnosis.J_source``); null on a
+    loop judged free of stiction."""
+    if d.verdict == "no_stiction" or not math.isfinite(d.J):
+        return float("nan"), None
+    return d.J, d.J_source or None
+
+
+def _nonlinearity(bic: BicoherenceResult | None) -> dict:
+    """NGI/NLI and the decision, with the test that made it: the quadratic test (NGI > 0
+    and NLI > 0) or the 3 f0 (cubic) coupling (engine.bicoherence)."""
+    if bic is None:
+        return {"ngi": None, "nli": None, "nonlinear": None, "quadratic": None, "cubic": None,
+                "tricoherence": None, "tricoherence_threshold": None, "decided_by": None}
+    by = ("quadratic+cubic" if bic.quadratic and bic.cubic else "quadratic" if bic.quadratic
+          else "cubic" if bic.cubic else None)
+    return {"ngi": json_safe(bic.ngi), "nli": json_safe(bic.nli), "nonlinear": bool(bic.nonlinear),
+            "quadratic": bool(bic.quadratic),
+            "cubic": bool(bic.cubic) if bic.cubic_applicable else None,
+            "tricoherence": json_safe(bic.harmonic_coupling) if bic.cubic_applicable else None,
+            "tricoherence_threshold": json_safe(bic.harmonic_threshold) if bic.cubic_applicable else None,
+            "decided_by": by}
+
+
 def report_from_diagnosis(d: LoopDiagnosis, *, plots: bool = False) -> dict:
     """The CONTRACT section 3 report of one diagnosed loop.
 
@@ -203,7 +255,9 @@ def report_from_diagnosis(d: LoopDiagnosis, *, plots: bool = False) -> dict:
     """
     loop = d.loop
     osc, bic, yam, q, mc = d.oscillation, d.bicoherence, d.yamashita, d.quantification, d.model_check
-    S = d.S
+    S = reported_S(d)
+    J, J_source = _J(d)
+    detected = bool(osc is not None and osc.detected)
     # A compensator is suggested only for a valve found sticky: on a healthy or
     # undecided loop a backlash inverse would add OP kicks to a valve that does
     # not need them (S there is the ellipse's apparent width, not a stick band).
@@ -218,20 +272,23 @@ def report_from_diagnosis(d: LoopDiagnosis, *, plots: bool = False) -> dict:
         # P(stiction), calibrated (engine.probability); null where no evidence was weighed
         "probability": json_safe(getattr(d, "probability", None)),
         "data_quality": {"warnings": [str(w) for w in d.warnings]},
-        "oscillation": {"detected": bool(osc is not None and osc.detected),
-                        "period": json_safe(osc.period if osc is not None else None),
+        # no period without a regular oscillation (issue 18: PAP7's 30.1 s beside "no regular oscillation")
+        "oscillation": {"detected": detected,
+                        "period": json_safe(osc.period) if detected and osc is not None else None,
                         # a swing too slow for the record to confirm (s), else null
                         "swing_period": json_safe((osc.swing_period_samples if osc is not None
                                                    else float("nan")) * loop.ts)},
-        "nonlinearity": {"ngi": json_safe(bic.ngi) if bic is not None else None,
-                         "nli": json_safe(bic.nli) if bic is not None else None,
-                         "nonlinear": None if bic is None else bool(bic.nonlinear)},
+        "nonlinearity": _nonlinearity(bic),
         "yamashita": {"rho1": json_safe(yam.rho1) if yam is not None else None,
                       "rho3": json_safe(yam.rho3) if yam is not None else None,
                       "pair": yam.pair if yam is not None else ("op-mv" if loop.mv is not None else "op-pv")},
         "quantification": {"S_ellipse": json_safe(q.S_ellipse) if q is not None else None,
                            "S_cluster": json_safe(q.S_cluster) if q is not None else None,
-                           "S": json_safe(S), "J": json_safe(d.J), "S_source": d.S_source or None},
+                           "S": json_safe(S), "J": json_safe(J),
+                           "S_source": (d.S_source or None) if math.isfinite(S) else None,
+                           "J_source": J_source,
+                           # "%": of OP span; "op_units": OP is not 0-100 % (data_quality says so)
+                           "unit": _S_unit(d)},
         "compensation": _compensation(d, half),
         "model_check": {"baseline": _model(mc.baseline if mc is not None else None),
                         "findings": [_finding(f) for f in mc.findings] if mc is not None else [],

@@ -88,6 +88,9 @@ class LoopDiagnosis:
         Where S comes from: "identification" (the Hammerstein fit refined the
         ellipse/cluster estimate), "ellipse_cluster" (thesis 4.5), "stickslip_mv",
         "stickslip" (episodes' OP travel), "model_check", or "" (no S).
+    J_source : str
+        Where J comes from: "identification" (the Hammerstein fit, with the
+        reported S), "model_check" (its final model's refit), or "" (no J).
     failures : dict
         ``{part: reason}`` for every part that could not run.
     marginal, marginal_reasons : bool, tuple of str
@@ -116,6 +119,7 @@ class LoopDiagnosis:
     S: float = float("nan")
     J: float = float("nan")
     S_source: str = ""
+    J_source: str = ""
     failures: dict[str, str] = field(default_factory=dict)
     marginal: bool = False
     marginal_reasons: tuple[str, ...] = ()
@@ -701,24 +705,27 @@ def _size(loop: Loop, op: np.ndarray, pv: np.ndarray, t: _Tests, ev: list[Eviden
 
 def _advice(loop: Loop, op: np.ndarray, pv: np.ndarray, sticky: bool, S: float, hf: HammersteinFit | None,
             mc: ModelCheck | None, pv_frozen: bool, cfg: DiagnoseConfig, split: Split,
-            failures: dict[str, str], controller: PI | None = None) -> tuple[float, CompensationAdvice | None]:
-    """J and, for a sticky valve, the compensation advice. A sticky valve's
-    slip jump J comes from the identification; its process model is also the
-    one the advice simulates."""
+            failures: dict[str, str], controller: PI | None = None
+            ) -> tuple[float, str, CompensationAdvice | None]:
+    """J, where it comes from and, for a sticky valve, the compensation advice. A
+    sticky valve's slip jump J comes from the identification; its process model
+    is also the one the advice simulates."""
     J = float(mc.J) if mc is not None else float("nan")
+    source = "model_check" if np.isfinite(J) else ""
     if hf is not None and np.isfinite(hf.J):
-        J = float(hf.J)  # the identification's jump, fitted with the S reported
+        J, source = float(hf.J), "identification"  # the identification's jump, fitted with the S reported
     if not sticky:
-        return J, None
+        return J, source, None
     if hf is None and np.isfinite(S) and S > 0 and not pv_frozen:
         # S came from the model check alone: identify around it now
         hf = _run(failures, "identification", identify_hammerstein, op, pv, loop.ts, S0=S, split=split)
     fit: ModelCheck | HammersteinFit | None = mc
     if hf is not None and np.isfinite(hf.J):
-        J, fit = float(hf.J), hf
+        J, source, fit = float(hf.J), "identification", hf
     if not (cfg.compensation and np.isfinite(S) and S > 0):
-        return J, None
-    return J, _run(failures, "compensation", advise, loop, fit, controller, S=S, J=J if np.isfinite(J) else None)
+        return J, source, None
+    return J, source, _run(failures, "compensation", advise, loop, fit, controller, S=S,
+                           J=J if np.isfinite(J) else None)
 
 
 def _valve_stuck(t: _Tests, op: np.ndarray, pv: np.ndarray, cfg: DiagnoseConfig,
@@ -868,7 +875,7 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None, *, controller: PI
     state = LoopState(t.oscillating, t.pv_frozen, t.swing, failures.get("oscillation", ""))
     dec = decide(tuple(ev), cfg, state)
     margin = marginal(tuple(ev), cfg, state, rebuild=lambda c: _rebuilt(t, loop, quality, mc, op, pv, cfg, c))
-    J, comp = _advice(loop, op, pv, dec.verdict == "stiction", S, hf, mc, t.pv_frozen, cfg, split, failures,
+    J, J_source, comp = _advice(loop, op, pv, dec.verdict == "stiction", S, hf, mc, t.pv_frozen, cfg, split, failures,
                       controller)
     cause = STUCK_CAUSE if t.pv_frozen else _cause(dec.verdict, t.oscillating, mc, t.ctrl_phase, cfg)
     return LoopDiagnosis(loop=loop, verdict=dec.verdict, cause=cause,
@@ -877,6 +884,6 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None, *, controller: PI
                          evidence=_agreement(ev, dec.verdict), quality=quality, oscillation=t.osc,
                          bicoherence=t.bic, yamashita=t.yam, quantification=t.quant, discriminators=t.dres,
                          stickslip=t.ss, stickslip_mv=t.ss_mv, model_check=mc, compensation=comp,
-                         S=S, J=J, S_source=S_source, failures=failures,
+                         S=S, J=J, S_source=S_source, J_source=J_source, failures=failures,
                          marginal=bool(margin), marginal_reasons=margin,
                          warnings=tuple(dict.fromkeys(warnings)))

@@ -81,7 +81,7 @@ def test_plots_block():
     assert {"phase", "bicoherence", "yamashita", "model_check", "evidence", "stickslip"} <= set(p)
     assert len(p["phase"]["op"]) <= 2000
     for e in p["evidence"]:
-        assert set(e) == {"test", "value", "threshold", "says", "agrees"}
+        assert set(e) == {"test", "value", "threshold", "says", "agrees", "reason"}
     if p["bicoherence"] is not None:
         m = p["bicoherence"]["map"]
         assert len(m) <= 64

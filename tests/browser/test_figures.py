@@ -47,6 +47,9 @@ def test_phase_figure_draws_ellipse_axes_clusters_and_band():
     fig = figures.phase_figure({"op": op, "pv": pv, "ellipse": e, "clusters": [[47, -1], [53, 1]],
                                 "S_band": [48.0, 52.0]})
     names = [t["name"] for t in fig["data"]]
+    # the band names the S it draws (issue 18: one S, its source said)
+    assert names[0] == "apparent stiction band: S 4.00"
+    names[0] = "apparent stiction"
     assert names == ["apparent stiction", "PV vs OP", "fitted ellipse", "major axis", "minor axis", "cluster centres"]
     major = fig["data"][3]
     assert math.dist((major["x"][0], major["y"][0]), (major["x"][1], major["y"][1])) == pytest.approx(10.0)
@@ -100,3 +103,11 @@ def test_export_html_says_why_and_shows_a_slow_swing():
     assert "analyse at least 3 cycles" in html and "&lt;too slow&gt;" in html  # said, and escaped
     row = re.search(r"<tr><td>slow swing, unconfirmed \(s\)</td><td>([^<]*)</td></tr>", html)
     assert row and float(row.group(1)) == pytest.approx(640.0)
+
+
+def test_the_band_names_its_S_and_source_and_legends_sit_above_the_axis_title():
+    fig = figures.phase_figure({"op": [1.0, 2.0, 3.0], "pv": [0.0, 1.0, 0.0], "S_band": [40.0, 66.95],
+                                "S_band_S": 26.95, "S_band_source": "identification"})
+    assert fig["data"][0]["name"] == "apparent stiction band: S 26.95 (Hammerstein fit)"
+    legend = fig["layout"]["legend"]
+    assert legend["y"] >= 1.0 and legend["yanchor"] == "bottom"  # not on the x-axis title below
