@@ -1,7 +1,7 @@
 // The loop page at `/loops/{loop}`: every figure of the report, trends refined on zoom,
 // what-if of a compensator, history, exports.
 import { api, download } from "./api.js";
-import { el, fmt, initSession, say, severityOf, verdictBadge, word } from "./common.js";
+import { SEVERITIES, el, fmt, initSession, say, severityOf, verdictBadge, word } from "./common.js";
 import * as P from "./plots.js";
 
 // Every plot of the page: each says "not available" when the loop or its report is missing.
@@ -45,7 +45,10 @@ function vsThreshold(x, thr) {
   return x > thr ? el("span", { class: "pass" }, `> ${fmt(thr, 3)}`) : el("span", { class: "fail" }, `≤ ${fmt(thr, 3)}`);
 }
 
-const figBox = (k, v, extra) => el("div", { class: "fact" }, el("div", { class: "k" }, k), el("div", { class: "v" }, v, extra ? " " : "", extra || ""));
+const figBox = (k, v, extra) => el("div", { class: "fact" }, el("div", { class: "k" }, k), el("div", { class: "v" }, v, extra ? " " : "", extra ? el("span", { class: "src" }, extra) : ""));
+
+/** The unit of S and J as the report gives it (quantification.unit): % only where OP is in %. */
+const sUnit = (q) => (q && q.unit === "op_units" ? "OP units (OP not in %)" : "% of OP span");
 
 function renderSummary(r) {
   document.title = `LoopScope · ${loop}`;
@@ -61,9 +64,9 @@ function renderSummary(r) {
     figBox("verdict", word(r.verdict)),
     figBox("cause", word(r.cause)),
     figBox("P(stiction)", Number.isFinite(r.probability) ? fmt(r.probability, 2) : "–"),
-    figBox("S (% of OP span)", fmt(q.S, 2)),
-    figBox("J (%)", fmt(q.J, 2)),
-    figBox("period (s)", periodText),
+    figBox(`S (${sUnit(q)})`, fmt(q.S, 2), q.S == null ? "" : S_FROM[q.S_source]),
+    figBox(`J (${sUnit(q)})`, fmt(q.J, 2), q.J == null ? "" : J_FROM[q.J_source]),
+    figBox("period (s)", period == null && swing == null ? "none" : periodText, period == null && swing == null ? "(no regular oscillation)" : ""),
     figBox("samples × ts", `${r.n ?? "–"} × ${fmt(r.ts, 2)} s`),
   );
   // why the verdict is what it is, in the engine's words (e.g. what an inconclusive loop needs)
@@ -84,6 +87,8 @@ const S_FROM = {
   stickslip: "(stuck-then-slip episodes)",
   model_check: "(model check)",
 };
+// Where the reported J comes from (report key quantification.J_source).
+const J_FROM = { identification: "(Hammerstein fit)", model_check: "(model check refit)" };
 
 function renderPhase(r) {
   const q = r.quantification || {};
@@ -92,7 +97,8 @@ function renderPhase(r) {
   document.getElementById("phase-figs").replaceChildren(
     figBox("S ellipse", fmt(q.S_ellipse, 2)),
     figBox("S cluster", fmt(q.S_cluster, 2)),
-    figBox("S", fmt(q.S, 2), S_FROM[q.S_source]),
+    figBox(`S (${sUnit(q)})`, fmt(q.S, 2), q.S == null ? "" : S_FROM[q.S_source]),
+    ...(ph && ph.S_band ? [figBox("band drawn", `S ${fmt(ph.S_band_S ?? q.S, 2)}`, S_FROM[ph.S_band_source ?? q.S_source] || "")] : []),
     ...(e ? [figBox("ellipse a, b", `${fmt(e.a, 2)}, ${fmt(e.b, 2)}`), figBox("angle α (°)", fmt(((e.alpha || 0) * 180) / Math.PI, 1))] : []),
   );
   return plot("phase-plot", P.phaseFigure(ph), "phase plot not available (no regular oscillation segment)");
@@ -101,10 +107,17 @@ function renderPhase(r) {
 function renderBicoherence(r) {
   const nl = r.nonlinearity || {};
   const b = get(r, "plots.bicoherence");
+  // Each figure beside the test it belongs to, and the decision named by the test that made it:
+  // the quadratic test (NGI > 0 and NLI > 0) or the 3 f0 (cubic) coupling (issue 18).
+  const quad = typeof nl.quadratic === "boolean" ? nl.quadratic : null;
+  const decided = { quadratic: "quadratic coupling (NGI and NLI > 0)", cubic: "3 f0 coupling (tricoherence)", "quadratic+cubic": "quadratic and 3 f0 coupling" }[nl.decided_by];
+  const cubicText = nl.cubic == null ? "not applicable" : `${fmt(nl.tricoherence, 3)}`;
   document.getElementById("bic-figs").replaceChildren(
     figBox("NGI", fmt(nl.ngi, 3), vsThreshold(nl.ngi, b && b.ngi_threshold)),
     figBox("NLI", fmt(nl.nli, 3), vsThreshold(nl.nli, b && b.nli_threshold)),
-    figBox("nonlinear", fmt(nl.nonlinear)),
+    ...(quad === null ? [] : [figBox("quadratic test", quad ? "nonlinear" : "linear")]),
+    ...(nl.cubic === undefined ? [] : [figBox("3 f0 coupling", cubicText, nl.cubic == null ? "" : vsThreshold(nl.tricoherence, nl.tricoherence_threshold))]),
+    el("div", { class: "fact", id: "bic-decision" }, el("div", { class: "k" }, "nonlinear"), el("div", { class: "v" }, fmt(nl.nonlinear), nl.nonlinear && decided ? el("span", { class: "src" }, `by ${decided}`) : "")),
     ...(b && b.peak ? [figBox("peak (f1, f2)", `${fmt(b.peak.f1, 3)}, ${fmt(b.peak.f2, 3)}`)] : []),
   );
   return plot("bic-plot", P.bicoherenceFigure(b), "bicoherence map not available");
@@ -122,22 +135,32 @@ function renderYamashita(r) {
   return plot("yam-plot", P.yamashitaFigure(py), "pattern counts not available");
 }
 
+/** The sentence on how the verdict was reached from the table: P(stiction) decides. */
+function verdictRule(r) {
+  if (!Number.isFinite(r.probability)) return r.reason ? `The verdict: ${r.reason}` : "";
+  return `The verdict follows from P(stiction) = ${fmt(r.probability, 2)}, calibrated from the weighted votes below (score ${fmt(r.score, 2)}); rows saying n/a do not vote.`;
+}
+
 function renderEvidence(r) {
-  const ev = get(r, "plots.evidence");
+  // the report's own rows carry the reasons; the plots' copy is the fallback of older reports
+  const ev = Array.isArray(r.evidence) && r.evidence.length ? r.evidence : get(r, "plots.evidence");
   const box = document.getElementById("evidence-table");
   if (!Array.isArray(ev) || !ev.length) box.replaceChildren(el("p", { class: "na" }, "evidence table not available"));
   else
     box.replaceChildren(
+      el("p", { class: "small", id: "evidence-rule" }, verdictRule(r)),
       table(
-        ["test", "value", "threshold", "says", "agrees"],
-        ev.map((x) => [x.test, fmt(x.value, 3), fmt(x.threshold, 3), word(x.says), el("span", { class: x.agrees ? "agree-yes" : "agree-no" }, x.says === "n/a" ? "–" : x.agrees ? "yes" : "no")]),
+        ["test", "value", "threshold", "says", "agrees", "why"],
+        ev.map((x) => [x.test, fmt(x.value, 3), fmt(x.threshold, 3), word(x.says), el("span", { class: x.agrees ? "agree-yes" : "agree-no" }, x.says === "n/a" ? "–" : x.agrees ? "yes" : "no"), el("span", { class: "reason" }, x.reason || "–")]),
       ),
     );
   const ss = get(r, "plots.stickslip.episodes");
   const sbox = document.getElementById("stickslip-table");
-  if (!Array.isArray(ss)) sbox.replaceChildren(el("p", { class: "na" }, "stick-slip episodes not available"));
-  else if (!ss.length) sbox.replaceChildren(el("p", { class: "muted" }, "no stick-slip episode found"));
-  else sbox.replaceChildren(table(["start (s)", "stop (s)", "OP travel (%)", "PV jump"], ss.slice(0, 50).map((x) => [fmt(x.start, 0), fmt(x.stop, 0), fmt(x.op_travel, 2), fmt(x.pv_jump, 3)])));
+  const why = get(r, "stickslip.reason");
+  const note = why ? el("p", { class: "small muted", id: "stickslip-reason" }, why) : "";
+  if (!Array.isArray(ss)) sbox.replaceChildren(el("p", { class: "na" }, "stick-slip episodes not available"), note);
+  else if (!ss.length) sbox.replaceChildren(el("p", { class: "muted" }, "no stick-slip episode found"), note);
+  else sbox.replaceChildren(note, table(["start (s)", "stop (s)", "OP travel (%)", "PV jump"], ss.slice(0, 50).map((x) => [fmt(x.start, 0), fmt(x.stop, 0), fmt(x.op_travel, 2), fmt(x.pv_jump, 3)])));
 }
 
 function renderModelCheck(r) {
@@ -152,6 +175,11 @@ function renderModelCheck(r) {
       ? el("div", { class: "grid2" }, el("div", { class: "fact" }, el("div", { class: "k" }, "baseline"), el("div", { class: "v long" }, bl.model || "–"), nr(bl)), el("div", { class: "fact" }, el("div", { class: "k" }, "final"), el("div", { class: "v long" }, fi.model || "–"), nr(fi)))
       : el("p", { class: "na" }, "model check not available for this loop"),
   );
+  const q = r.quantification || {};
+  const refit = bl.model || fi.model
+    ? el("p", { class: "small muted", id: "mc-note" }, `The S and J inside the model texts are the model check's own refit on the fit part; the report's S ${fmt(q.S, 2)} and J ${fmt(q.J, 2)} ${J_FROM[q.J_source] || S_FROM[q.S_source] || ""} are in the summary.`)
+    : "";
+  document.getElementById("mc-summary").append(refit);
   document.getElementById("mc-findings").replaceChildren(
     f.length
       ? table(["cause", "evidence", "extension", "NRMSE before", "NRMSE after", "gain"], f.map((x) => [word(x.cause), x.evidence ?? "–", x.extension ?? "–", fmt(x.nrmse_before, 3), fmt(x.nrmse_after, 3), fmt(x.gain, 3)]))
@@ -298,17 +326,21 @@ async function runWhatif() {
   for (const input of document.querySelectorAll("#wi-settings input[data-key]")) {
     if (input.value !== "" && Number.isFinite(Number(input.value))) settings[input.dataset.key] = Number(input.value);
   }
+  // whatever happens now, the previous run's result is not this run's
+  document.getElementById("wi-result").replaceChildren();
+  na("wi-plot", "what-if running…");
   let tuning;
   try {
     tuning = tuningFromFields();
   } catch (err) {
+    na("wi-plot", "what-if not run");
     return say(msg, err.message, "error");
   }
   btn.disabled = true;
   say(msg, "Simulating the identified loop without and with the compensator…");
   try {
     const res = await api(base + "/whatif", { method: "POST", json: { compensator: comp, ...(Object.keys(settings).length ? { settings } : {}), ...(tuning ? { tuning } : {}) } });
-    await plot("wi-plot", P.whatifFigure(res), "the what-if route returned no series");
+    await plot("wi-plot", P.whatifFigure(res, get(report, "compensation.operating_point")), "the what-if route returned no series");
     const pr = res && res.predicted && typeof res.predicted === "object" ? res.predicted : {};
     const used = res && res.settings && typeof res.settings === "object" ? Object.entries(res.settings).filter(([, v]) => typeof v === "number" || typeof v === "string") : [];
     document.getElementById("wi-result").replaceChildren(
@@ -412,7 +444,15 @@ async function refine(range) {
   }
 }
 
+/** What the history markers' colours mean (common.js SEVERITIES, the triage list's too). */
+function renderLegend() {
+  document.getElementById("hist-legend").replaceChildren(
+    ...SEVERITIES.filter((x) => x.key !== "pending").map((x) => el("li", {}, el("span", { class: `swatch sev-${x.key}`, "aria-hidden": "true" }), x.label)),
+  );
+}
+
 async function loadHistory() {
+  renderLegend();
   try {
     await plot("hist-plot", P.historyFigure(await api(base + "/history")), "no earlier analyses");
   } catch (err) {
@@ -429,6 +469,16 @@ async function triageRow() {
   return ((res && res.loops) || []).find((r) => r.loop === loop) || null;
 }
 
+/** An unknown loop: one clear card, not every empty figure of a loop page. */
+function noSuchLoop(msg) {
+  for (const node of document.querySelectorAll("#main > .card, #main > .grid2")) if (node.id !== "summary") node.hidden = true;
+  for (const sel of ["#facts", ".toc", ".loop-head button", "#loop-badge"]) for (const node of document.querySelectorAll(sel)) node.hidden = true;
+  document.getElementById("loop-title").textContent = "No such loop";
+  document.body.dataset.state = "unknown";
+  say(msg, `No loop named “${loop}”. Open the triage list to find it, or upload its data there.`, "error");
+  document.body.dataset.ready = "1";
+}
+
 let report = null;
 let waited = 0;
 async function load() {
@@ -442,9 +492,7 @@ async function load() {
     return;
   }
   if (!row) {
-    say(msg, `No loop named “${loop}”. Upload it on the triage page.`, "error");
-    for (const id of PLOT_IDS) na(id, "not available");
-    document.body.dataset.ready = "1";
+    noSuchLoop(msg);
     return;
   }
   if (!row.verdict) {
@@ -461,7 +509,8 @@ async function load() {
     // without plots the figures say "not available"; the summary still shows
     report.plots = await api(`${base}/plots` + (id ? `?analysis_id=${encodeURIComponent(id)}` : "")).catch(() => null);
   } catch (err) {
-    say(msg, err.status === 404 ? `No analysed loop named “${loop}”.` : `Could not load the report: ${err.message}`, "error");
+    if (err.status === 404) return noSuchLoop(msg);
+    say(msg, `Could not load the report: ${err.message}`, "error");
     for (const id of PLOT_IDS) na(id, "not available");
     return;
   }

@@ -4,7 +4,9 @@
 import { SEVERITY_COLOR, severityOf } from "./common.js";
 
 const C = { pv: "#0b57d0", sp: "#1d2127", op: "#e8710a", mv: "#6a1b9a", sim: "#2e7d32", base: "#9e9e9e", band: "rgba(179,38,30,0.12)" };
-const BASE = { margin: { l: 55, r: 15, t: 10, b: 45 }, legend: { orientation: "h", y: -0.18 }, hovermode: "closest" };
+// The legend above the plot area: below it, it sat on the x-axis title (issue 18 finding 9).
+const BASE = { margin: { l: 55, r: 15, t: 10, b: 45 }, legend: { orientation: "h", x: 0, y: 1.02, xanchor: "left", yanchor: "bottom" }, hovermode: "closest" };
+const SOURCE = { identification: "Hammerstein fit", ellipse_cluster: "ellipse + cluster", stickslip_mv: "valve position episodes", stickslip: "stuck-then-slip episodes", model_check: "model check" };
 const arr = (x) => (Array.isArray(x) ? x : []);
 const finite = (x) => typeof x === "number" && Number.isFinite(x);
 const short = (text, n = 48) => (text.length > n ? text.slice(0, n - 1) + "…" : text);
@@ -34,7 +36,7 @@ export function phaseFigure(ph) {
   const band = arr(ph.S_band);
   if (band.length === 2 && finite(band[0]) && finite(band[1])) {
     data.unshift({
-      type: "scatter", mode: "lines", name: "apparent stiction", fill: "toself", fillcolor: C.band, line: { width: 0 },
+      type: "scatter", mode: "lines", name: `apparent stiction band: S ${finite(ph.S_band_S) ? ph.S_band_S.toFixed(2) : (band[1] - band[0]).toFixed(2)}${SOURCE[ph.S_band_source] ? ` (${SOURCE[ph.S_band_source]})` : ""}`, fill: "toself", fillcolor: C.band, line: { width: 0 },
       x: [band[0], band[1], band[1], band[0], band[0]], y: [ylo, ylo, yhi, yhi, ylo],
       hovertemplate: `apparent stiction band ${band[0].toFixed(2)} – ${band[1].toFixed(2)} % OP<extra></extra>`,
     });
@@ -95,7 +97,8 @@ export function modelCheckFigure(mc) {
   const annotations = [];
   if (finite(mc.t_split)) {
     shapes.push({ type: "line", x0: mc.t_split, x1: mc.t_split, yref: "paper", y0: 0, y1: 1, line: { color: "#b3261e", dash: "dash" } });
-    annotations.push({ x: mc.t_split, yref: "paper", y: 1, text: "held-out →", showarrow: false, xanchor: "left", font: { color: "#b3261e" } });
+    // inside the plot area: above it is the legend's
+    annotations.push({ x: mc.t_split, yref: "paper", y: 0.98, yanchor: "top", text: "held-out →", showarrow: false, xanchor: "left", font: { color: "#b3261e" } });
   }
   // Open on the held-out part (the last 30 %), where the NRMSE figures are measured.
   const tEnd = mc.t[mc.t.length - 1];
@@ -117,9 +120,29 @@ export function spectrumFigure(mc) {
       });
       return s.power[best];
     });
-    data.push({ type: "scatter", mode: "markers+text", name: "peaks", x: peaks, y: ys, text: peaks.map((p) => `${p.toFixed(0)} s`), textposition: "top center", marker: { color: "#b3261e", size: 9 } });
+    data.push({ type: "scatter", mode: "markers+text", name: "peaks", x: peaks, y: ys, text: peakLabels(peaks, s.period_s), textposition: "top center", hovertemplate: "peak at %{x:.0f} s<extra></extra>", marker: { color: "#b3261e", size: 9 } });
   }
   return { data, layout: { ...BASE, xaxis: { title: { text: "period (s)" }, type: "log" }, yaxis: { title: { text: "residual power" } } } };
+}
+
+/**
+ * Labels of the residual spectrum's peaks: a peak closer on the log axis to one already
+ * labelled than a label is wide gets its marker and hover only (labels sat on each other).
+ */
+export function peakLabels(peaks, periods, plotPx = 520, labelPx = 56) {
+  const xs = arr(periods).filter((v) => finite(v) && v > 0);
+  const decades = xs.length ? Math.log10(Math.max(...xs) / Math.min(...xs)) || 1 : 1;
+  const minGap = (labelPx / plotPx) * decades;
+  const order = peaks.map((p, i) => i).sort((a, b) => peaks[a] - peaks[b]);
+  const text = peaks.map(() => "");
+  let last = -Infinity;
+  for (const i of order) {
+    const lx = Math.log10(peaks[i]);
+    if (lx - last < minGap) continue;
+    text[i] = `${peaks[i].toFixed(0)} s`;
+    last = lx;
+  }
+  return text;
 }
 
 /** Normalise a /series answer: {t, sp, pv, op, mv} (also nested under `series`). */
@@ -200,9 +223,15 @@ export function trendLayout(full) {
   };
 }
 
-/** Without/with series from the what-if route, accepting a few shapes. */
-export function whatifFigure(res) {
+/**
+ * Without/with series from the what-if route, accepting a few shapes. The loop model runs
+ * about PV = 0 (the setpoint's step from 0): with the report's operating point
+ * (compensation.operating_point) PV and SP are drawn in the plant's units about the measured SP.
+ */
+export function whatifFigure(res, op) {
   if (!res) return null;
+  const pv0 = op && finite(op.pv) ? op.pv : 0;
+  const shift = (y) => (pv0 ? arr(y).map((v) => (finite(v) ? v + pv0 : v)) : y);
   const t = arr(res.t);
   const pick = (o) => (o && typeof o === "object" ? o : null);
   const wo = pick(res.without) || pick(res.none) || pick(res.baseline);
@@ -210,21 +239,22 @@ export function whatifFigure(res) {
   const data = [];
   const line = (x, y, name, color, dash, yaxis) => arr(y).length && data.push({ type: "scatter", mode: "lines", x: arr(x).length ? x : t, y, name, line: { color, dash, width: 1.2 }, yaxis });
   if (wo || wi) {
-    line(t, res.sp, "SP", C.sp, "dash", "y");
-    line(wo && wo.t, wo && wo.pv, "PV without", C.base, "solid", "y");
-    line(wi && wi.t, wi && wi.pv, "PV with", C.pv, "solid", "y");
+    line(t, shift(res.sp), "SP", C.sp, "dash", "y");
+    line(wo && wo.t, shift(wo && wo.pv), "PV without", C.base, "solid", "y");
+    line(wi && wi.t, shift(wi && wi.pv), "PV with", C.pv, "solid", "y");
     line(wo && wo.t, wo && wo.op, "OP without", C.base, "dot", "y2");
     line(wi && wi.t, wi && wi.op, "OP with", C.op, "solid", "y2");
   } else {
-    line(t, res.pv_without, "PV without", C.base, "solid", "y");
-    line(t, res.pv_with, "PV with", C.pv, "solid", "y");
+    line(t, shift(res.pv_without), "PV without", C.base, "solid", "y");
+    line(t, shift(res.pv_with), "PV with", C.pv, "solid", "y");
     line(t, res.op_without, "OP without", C.base, "dot", "y2");
     line(t, res.op_with, "OP with", C.op, "solid", "y2");
   }
   if (!data.length) return null;
+  const pvTitle = pv0 ? "PV (plant units)" : "PV (deviation from the operating point)";
   return {
     data,
-    layout: { ...BASE, legend: { orientation: "h", y: -0.25 }, xaxis: { title: { text: "t (s)" }, anchor: "y2" }, yaxis: { domain: [0.55, 1], title: { text: "PV" } }, yaxis2: { domain: [0, 0.45], title: { text: "OP (%)" } } },
+    layout: { ...BASE, xaxis: { title: { text: "t (s)" }, anchor: "y2" }, yaxis: { domain: [0.55, 1], title: { text: pvTitle } }, yaxis2: { domain: [0, 0.45], title: { text: "OP (%)" } }, meta: { pv0 } },
   };
 }
 

@@ -202,7 +202,7 @@ def test_upload_triage_loop_page_and_exports(server, page, shot, downloads_dir, 
         assert cl["x"] == pytest.approx([c[0] for c in ph["clusters"]])
         assert cl["y"] == pytest.approx([c[1] for c in ph["clusters"]])
     if ph.get("S_band"):
-        band = _trace(data, "apparent stiction")
+        band = next(t for t in data if t["name"].startswith("apparent stiction band: S "))
         assert min(band["x"]) == pytest.approx(min(ph["S_band"]))
         assert max(band["x"]) == pytest.approx(max(ph["S_band"]))
     S = report["quantification"]["S"]
