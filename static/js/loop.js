@@ -20,11 +20,18 @@ function na(id, text = "not available for this loop") {
   node.classList.add("is-na");
 }
 
+/** A plot emptied while its figure is being made (not "not available": that is a result). */
+function busy(id, text) {
+  const node = document.getElementById(id);
+  if (window.Plotly && node.classList.contains("js-plotly-plot")) Plotly.purge(node);
+  node.replaceChildren(el("p", { class: "muted busy" }, text));
+}
+
 async function plot(id, fig, naText) {
   if (!fig) return na(id, naText);
   const node = document.getElementById(id);
   node.classList.remove("is-na");
-  if (node.querySelector(".na")) node.replaceChildren();
+  if (node.querySelector(".na, .busy")) node.replaceChildren();
   await Plotly.react(node, fig.data, fig.layout, CONFIG);
 }
 
@@ -328,7 +335,7 @@ async function runWhatif() {
   }
   // whatever happens now, the previous run's result is not this run's
   document.getElementById("wi-result").replaceChildren();
-  na("wi-plot", "what-if running…");
+  busy("wi-plot", "what-if running…");
   let tuning;
   try {
     tuning = tuningFromFields();
