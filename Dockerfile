@@ -18,7 +18,7 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
-    NUMBA_CACHE_DIR=/tmp/numba-cache \
+    NUMBA_CACHE_DIR=/var/cache/loopscope/numba \
     LOOPSCOPE_DATA_DIR=/data/data \
     LOOPSCOPE_DB=sqlite:////data/loopscope.db
 
@@ -38,10 +38,16 @@ COPY app ./app
 COPY static ./static
 RUN pip install --no-deps -e . \
     && useradd --system --uid 10001 --create-home --home-dir /home/loopscope loopscope \
-    && mkdir -p /data \
-    && chown loopscope:loopscope /data
+    && mkdir -p /data "$NUMBA_CACHE_DIR" \
+    && chown loopscope:loopscope /data "$NUMBA_CACHE_DIR"
 
 USER loopscope
+# The numba cache, built now as the image's user: the engine's kernels compile here
+# (a minute of CPU), not in every fresh container's first analyses (the app, the
+# Dask workers and `loopscope analyze` all read NUMBA_CACHE_DIR). docker/warm_numba.py
+# exercises every kernel and fails the build if a second pass would still compile.
+COPY docker/warm_numba.py /tmp/warm_numba.py
+RUN python /tmp/warm_numba.py
 VOLUME ["/data"]
 EXPOSE 8000
 

@@ -36,6 +36,37 @@ __all__ = ["run", "analyse_loop", "failed_report", "jsonable"]
 _DASHBOARD_ONLY = ("plots",)
 
 
+def _skip_scipy_doc_notes() -> None:
+    """Leave scipy's docstrings as written: saves about half of ``import scipy.signal``.
+
+    scipy 1.16+ parses and rewrites the docstring of every function its
+    ``xp_capabilities`` decorator marks (about 650 when engine.diagnose runs: scipy.signal
+    pulls in scipy.stats and scipy.optimize), only to append an array-API support note
+    for the HTML docs; a short-lived command pays that at each start. The note is lost
+    from ``help()`` in this process; nothing else changes. Must run before scipy.fft is
+    imported (engine.oscillation imports it); without that scipy internal, nothing happens.
+    """
+    try:
+        from scipy._lib import _array_api
+    except ImportError:  # pragma: no cover - a scipy without it
+        return
+    if not hasattr(_array_api, "FunctionDoc"):  # pragma: no cover - scipy moved it
+        return
+
+    class _AsWritten(dict):
+        def __init__(self, f: Any, *args: Any, **kwargs: Any) -> None:
+            super().__init__(Notes=[])
+            self._doc = getattr(f, "__doc__", None) or ""
+
+        def __str__(self) -> str:
+            return "\n" + self._doc  # the caller drops the first line (a signature)
+
+    _array_api.FunctionDoc = _AsWritten
+
+
+_skip_scipy_doc_notes()
+
+
 def _log(msg: str) -> None:
     print(f"loopscope: {msg}", file=sys.stderr, flush=True)
 
