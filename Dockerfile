@@ -36,7 +36,10 @@ COPY README.md ./
 COPY engine ./engine
 COPY app ./app
 COPY static ./static
+# Bytecode of the source compiled once here (PYTHONDONTWRITEBYTECODE: no process writes it
+# later), so that each process start (a CLI run, a worker) does not compile ~30 modules.
 RUN pip install --no-deps -e . \
+    && python -m compileall -q engine app \
     && useradd --system --uid 10001 --create-home --home-dir /home/loopscope loopscope \
     && mkdir -p /data "$NUMBA_CACHE_DIR" \
     && chown loopscope:loopscope /data "$NUMBA_CACHE_DIR"

@@ -154,13 +154,22 @@ def _read(path: str, mapping: dict[str, Any] | None, ts: float | None,
         return None, f"file {os.path.basename(path)!r}: could not be read ({type(exc).__name__}: {exc})"
 
 
+def _warm_engine() -> None:
+    """Import the engine and load its numba kernels here, by analysing the smallest bundled example."""
+    example = os.path.join(os.path.dirname(__file__), "examples", "SIM_STICKY_FC101.csv")
+    for lp in read_loops(example).loops:
+        analyse_loop(lp)
+
+
 def _pool(jobs: int) -> ProcessPoolExecutor:
-    methods = mp.get_all_start_methods()
-    if "forkserver" in methods:
-        ctx = mp.get_context("forkserver")
-        # workers fork from a server that has imported the engine once
-        ctx.set_forkserver_preload(["app.analyze_cmd", "app.ingest", "engine.diagnose", "app.report"])
-    else:  # pragma: no cover - non-POSIX
+    if sys.platform.startswith("linux"):
+        # Workers fork from this process once it has imported the engine and loaded its
+        # kernels (numba's first-use set-up and cache loads, the larger part of a worker's
+        # start), so each starts ready; they are this process's children, so their CPU
+        # time shows in its rusage. (This process runs no threads of its own yet.)
+        _warm_engine()
+        ctx = mp.get_context("fork")
+    else:  # pragma: no cover - macOS, Windows: fork is unsafe or absent there
         ctx = mp.get_context("spawn")
     return ProcessPoolExecutor(max_workers=jobs, mp_context=ctx)
 

@@ -20,6 +20,7 @@ back to 'queued', so restarts resume. Dask retries a task whose worker died.
 from __future__ import annotations
 
 import concurrent.futures
+import json
 import logging
 import multiprocessing
 import pathlib
@@ -112,7 +113,10 @@ def analyse_loop(loop: Any, tuning: dict | None = None) -> dict:
             controller = controller_from_tuning(loop, tuning["Kc"], tuning["Ti"], action=tuning["action"])
         # stored for the dashboard
         report = _clean(report_from_diagnosis(diagnose(loop, controller=controller), plots=True))
-        return {"report": report, "error": None, "elapsed_s": time.perf_counter() - t}
+        # encoded here, on the worker, so that the server (one process for all workers)
+        # only stores the text: about a third of its CPU per loop-day otherwise
+        text = json.dumps(report, allow_nan=False, separators=(",", ":"))
+        return {"report": report, "report_json": text, "error": None, "elapsed_s": time.perf_counter() - t}
     except Exception as e:  # noqa: BLE001 - one loop's failure is recorded, never fatal
         msg = str(e).strip() or type(e).__name__
         return {"report": None, "error": f"{type(e).__name__}: {msg}"[:2000],
@@ -120,9 +124,16 @@ def analyse_loop(loop: Any, tuning: dict | None = None) -> dict:
 
 
 def _warm_worker() -> None:
-    """Import what :func:`analyse_loop` needs (run once on each new worker process)."""
-    import app.report  # noqa: F401
-    import engine.diagnose  # noqa: F401
+    """Ready a new worker process: the engine imported and its numba kernels loaded.
+
+    Analyses the smallest bundled example once, so that numba's first-use set-up and
+    the cache loads (a second or more of CPU) are not paid by the first upload's loops.
+    """
+    from app.ingest import read_loops
+
+    example = pathlib.Path(__file__).parent / "examples" / "SIM_STICKY_FC101.csv"
+    for lp in read_loops(str(example)).loops:
+        analyse_loop(lp)
 
 
 def parse_file(path: str, data_dir: str, version: str, part: str, *, name: str | None,
@@ -624,9 +635,10 @@ class JobRunner:
             dq = out["report"].setdefault("data_quality", {})
             if isinstance(dq, dict):
                 dq["warnings"] = [*list(dq.get("warnings") or []), item["note"]]
+                out = {**out, "report_json": None}  # the worker's text lacks the note
         self.store.finish_item(item["id"], item["job_id"], item["loop"], item["kind"], report=out["report"],
                                error=out["error"], elapsed_s=out["elapsed_s"], t_start=item["t_start"],
-                               t_end=item["t_end"])
+                               t_end=item["t_end"], report_json=out.get("report_json"))
         if self.metrics is not None:
             self.metrics.items.labels("failed" if out["error"] else "done").inc()
             if out["report"] is not None:

@@ -517,8 +517,12 @@ class Store:
 
     def finish_item(self, item_id: int, job_id: str, loop: str, kind: str, *,
                     report: dict | None, error: str | None, elapsed_s: float,
-                    t_start: float | None = None, t_end: float | None = None) -> int | None:
-        """Store one loop's analysis (or its error) and advance the job; returns the analysis id."""
+                    t_start: float | None = None, t_end: float | None = None,
+                    report_json: str | None = None) -> int | None:
+        """Store one loop's analysis (or its error) and advance the job; returns the analysis id.
+
+        ``report_json``: ``to_json(report)`` when the worker encoded it already.
+        """
         t = now()
         with self.engine.begin() as conn:
             analysis_id = None
@@ -535,7 +539,7 @@ class Store:
                     warnings=to_json(_get(report, "data_quality", "warnings") or []),
                     marginal_reasons=to_json(_get(report, "marginal_reasons") or []),
                     t_start=t_start, t_end=t_end, n=_get(report, "n"), elapsed_s=elapsed_s,
-                    report=to_json(report)))
+                    report=report_json if report_json is not None else to_json(report)))
                 analysis_id = int(res.inserted_primary_key[0])
             conn.execute(update(job_items).where(job_items.c.id == item_id).values(
                 state="failed" if error else "done", error=error, analysis_id=analysis_id))

@@ -104,15 +104,20 @@ def main() -> None:
         if args.files <= 0:
             return
         files = write_files(tmpd, args.files, args.n)
-        many = wall([LOOPSCOPE, "analyze", *map(str, files), "--json"], env)
-        floor = floor_seconds(files)
-        many2 = wall([LOOPSCOPE, "analyze", *map(str, files), "--json"], env)
-        floor2 = floor_seconds(files)
-        best, fl = min(many, many2), min(floor, floor2)
-        print(f"loopscope analyze {args.files} files x {args.n} samples, {os.cpu_count()} cores [{load()}]")
-        print(f"  {best:.2f} s = {best / args.files:.3f} s per loop (target <= 0.25); "
-              f"numpy floor {fl / args.files * 1000:.1f} ms per loop; {best / fl:.1f}x the floor (target <= 10)")
-        # (no CPU figure here: the pool's workers are forkserver children, not counted in RUSAGE_CHILDREN)
+        runs, floors, floor_cpu = [], [], []
+        for _ in range(2):  # command and floor in turn, twice: the best of each
+            runs.append(wall([LOOPSCOPE, "analyze", *map(str, files), "--json"], env))
+            c0 = time.process_time()
+            floors.append(floor_seconds(files))
+            floor_cpu.append(time.process_time() - c0)
+        best, fl, cpu, fl_cpu = min(runs), min(floors), min(CPU[-2:]), min(floor_cpu)
+        k = args.files
+        print(f"loopscope analyze {k} files x {args.n} samples, {os.cpu_count()} cores [{load()}]")
+        print(f"  wall {best:.2f} s = {best / k:.3f} s per loop (target <= 0.25); numpy floor {fl / k * 1000:.1f} ms "
+              f"per loop; {best / fl:.1f}x the floor (target <= 10)")
+        # the pool's workers are the command's children: their CPU is in its rusage
+        print(f"  CPU {cpu:.2f} s = {cpu / k:.3f} s per loop, all processes; floor CPU {fl_cpu / k * 1000:.1f} ms "
+              f"per loop; {cpu / fl_cpu:.1f}x the floor's CPU")
 
 
 if __name__ == "__main__":

@@ -33,9 +33,9 @@ from tests.serverproc import VENV_BIN, Server, free_port  # noqa: E402
 
 
 def _warm() -> int:
-    import app.report  # noqa: F401
-    import engine.diagnose  # noqa: F401
+    from app.jobs import _warm_worker  # what the service does for its own workers
 
+    _warm_worker()
     return os.getpid()
 
 
