@@ -38,6 +38,37 @@ __all__ = ["run", "analyse_loop", "failed_report", "jsonable"]
 _DASHBOARD_ONLY = ("plots",)
 
 
+def _skip_scipy_doc_notes() -> None:
+    """Leave scipy's docstrings as written: saves about half of ``import scipy.signal``.
+
+    scipy 1.16+ parses and rewrites the docstring of every function its
+    ``xp_capabilities`` decorator marks (about 650 when engine.diagnose runs: scipy.signal
+    pulls in scipy.stats and scipy.optimize), only to append an array-API support note
+    for the HTML docs; a short-lived command pays that at each start. The note is lost
+    from ``help()`` in this process; nothing else changes. Must run before scipy.fft is
+    imported (engine.oscillation imports it); without that scipy internal, nothing happens.
+    """
+    try:
+        from scipy._lib import _array_api
+    except ImportError:  # pragma: no cover - a scipy without it
+        return
+    if not hasattr(_array_api, "FunctionDoc"):  # pragma: no cover - scipy moved it
+        return
+
+    class _AsWritten(dict):
+        def __init__(self, f: Any, *args: Any, **kwargs: Any) -> None:
+            super().__init__(Notes=[])
+            self._doc = getattr(f, "__doc__", None) or ""
+
+        def __str__(self) -> str:
+            return "\n" + self._doc  # the caller drops the first line (a signature)
+
+    _array_api.FunctionDoc = _AsWritten
+
+
+_skip_scipy_doc_notes()
+
+
 def _log(msg: str) -> None:
     print(f"loopscope: {msg}", file=sys.stderr, flush=True)
 
@@ -128,13 +159,22 @@ def _read(path: str, mapping: dict[str, Any] | None, ts: float | None,
         return None, f"file {os.path.basename(path)!r}: could not be read ({type(exc).__name__}: {exc})", False
 
 
+def _warm_engine() -> None:
+    """Import the engine and load its numba kernels here, by analysing the smallest bundled example."""
+    example = os.path.join(os.path.dirname(__file__), "examples", "SIM_STICKY_FC101.csv")
+    for lp in read_loops(example).loops:
+        analyse_loop(lp)
+
+
 def _pool(jobs: int) -> ProcessPoolExecutor:
-    methods = mp.get_all_start_methods()
-    if "forkserver" in methods:
-        ctx = mp.get_context("forkserver")
-        # workers fork from a server that has imported the engine once
-        ctx.set_forkserver_preload(["app.analyze_cmd", "app.ingest", "engine.diagnose", "app.report"])
-    else:  # pragma: no cover - non-POSIX
+    if sys.platform.startswith("linux"):
+        # Workers fork from this process once it has imported the engine and loaded its
+        # kernels (numba's first-use set-up and cache loads, the larger part of a worker's
+        # start), so each starts ready; they are this process's children, so their CPU
+        # time shows in its rusage. (This process runs no threads of its own yet.)
+        _warm_engine()
+        ctx = mp.get_context("fork")
+    else:  # pragma: no cover - macOS, Windows: fork is unsafe or absent there
         ctx = mp.get_context("spawn")
     return ProcessPoolExecutor(max_workers=jobs, mp_context=ctx)
 
