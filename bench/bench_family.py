@@ -349,6 +349,43 @@ def print_reliability(test: list[Row], dev: list[Row]) -> None:
             print(f"{col:12s} P in [{a:.1f},{b:.1f}) mean P {mean_p:5.3f}  observed sticky {_fmt(obs)}")
 
 
+def _warm_up() -> None:
+    """Compile / load the kernels outside the timings."""
+    from bench_isdb import thesis_cases
+
+    diagnose(thesis_cases(n=600)[0][1])
+
+
+def _task(task: tuple[str, str, int | None, int]) -> tuple[str, str, list[Row], float, float]:
+    """One class of the test family, or one development suite, in a worker process."""
+    kind, name, per_class, offset = task
+    _warm_up()
+    t0 = time.perf_counter()
+    if kind == "test":
+        rows, t_gen = run_test([name], per_class, offset)
+    else:
+        rows, t_gen = run_dev([name]), 0.0
+    return kind, name, rows, t_gen, time.perf_counter() - t0
+
+
+def _run_parallel(classes: list[str], dev_suites: list[str],
+                  args: argparse.Namespace) -> tuple[list[Row], list[Row], float, float, float]:
+    """The same rows as the one-process run (each loop's diagnosis is independent), in the
+    same order; the times are sums over the workers' tasks (CPU-like, not wall)."""
+    from multiprocessing import get_context
+
+    tasks = ([("dev", d, None, 0) for d in dev_suites]
+             + [("test", c, args.per_class, args.seed_offset) for c in classes])
+    with get_context("spawn").Pool(args.processes) as pool:
+        done = {(k, n): (rows, tg, tt) for k, n, rows, tg, tt in pool.imap_unordered(_task, tasks)}
+    test = [r for c in classes for r in done[("test", c)][0]]
+    dev = [r for d in dev_suites for r in done[("dev", d)][0]]
+    t_gen = sum(done[("test", c)][1] for c in classes)
+    t_test = sum(done[("test", c)][2] for c in classes)
+    t_dev = sum(done[("dev", d)][2] for d in dev_suites)
+    return test, dev, t_gen, t_test, t_dev
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--classes", help="comma-separated test-family classes (default: all)")
@@ -356,6 +393,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seed-offset", type=int, default=0, help="shift inside each class's frozen seed range")
     ap.add_argument("--dev-suites", default=",".join(DEFAULT_DEV),
                     help="comma-separated development suites (bench_isdb SUITES, model_check_tests; none)")
+    ap.add_argument("--processes", type=int, default=1,
+                    help="spread the classes and development suites over this many worker processes (default 1)")
     args = ap.parse_args(argv)
     R = ranges()
     classes = args.classes.split(",") if args.classes else list(R["classes"])
@@ -371,15 +410,16 @@ def main(argv: list[str] | None = None) -> None:
         print(f"  {c:22s} seeds {lo}..{lo + k - 1}  ({R['classes'][c]['about'][:90]})")
     print(f"development suites: {', '.join(dev_suites) or 'none'}")
 
-    from bench_isdb import thesis_cases
-
-    diagnose(thesis_cases(n=600)[0][1])  # warm-up: compile / load the kernels outside the timings
-    t0 = time.perf_counter()
-    test, t_gen = run_test(classes, args.per_class, args.seed_offset)
-    t_test = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    dev = run_dev(dev_suites)
-    t_dev = time.perf_counter() - t0
+    if args.processes > 1:
+        test, dev, t_gen, t_test, t_dev = _run_parallel(classes, dev_suites, args)
+    else:
+        _warm_up()
+        t0 = time.perf_counter()
+        test, t_gen = run_test(classes, args.per_class, args.seed_offset)
+        t_test = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        dev = run_dev(dev_suites)
+        t_dev = time.perf_counter() - t0
     errors = [r for r in test + dev if r.verdict == "error"]
     for r in errors:
         print(f"INTERNAL ERROR {r.group} {r.extra.get('name', '')}: {r.error}")
