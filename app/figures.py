@@ -197,11 +197,22 @@ def spectrum_figure(mc: Mapping | None) -> Figure | None:
                                             yaxis={"title": {"text": "power"}})}
 
 
+def time_axis(t: Sequence[float], clock: str | None) -> tuple[list, str]:
+    """The trend's x values and title: ISO 8601 UTC stamps on a plant clock (plotly draws a date
+    axis), else the time from the record's start in s, min, h or d, whichever reads at a glance."""
+    if clock == "plant":
+        return [dt.datetime.fromtimestamp(v, tz=dt.UTC).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3] for v in t], "time (UTC)"
+    span = (t[-1] - t[0]) if t else 0.0
+    unit, size = next(((u, z) for u, z, above in (("d", 86400.0, 2 * 86400.0), ("h", 3600.0, 2 * 3600.0),
+                                                   ("min", 60.0, 600.0)) if span >= above), ("s", 1.0))
+    return [v / size for v in t], f"t ({unit})"
+
+
 def trend_figure(series: Mapping | None) -> Figure | None:
     """SP/PV above, OP/MV below, over one time axis (``series`` as from the /series route)."""
     if not series or not _seq(series.get("t")):
         return None
-    t = series["t"]
+    t, t_title = time_axis(series["t"], series.get("clock"))
     data = []
     for key, name, axis in (("sp", "SP", "y"), ("pv", "PV", "y"), ("op", "OP", "y2"), ("mv", "MV", "y2")):
         ys = _seq(series.get(key))
@@ -211,7 +222,7 @@ def trend_figure(series: Mapping | None) -> Figure | None:
     if not data:
         return None
     return {"data": data, "layout": _layout("Trends", hovermode="x unified",
-                                            xaxis={"title": {"text": "t (s)"}, "anchor": "y2"},
+                                            xaxis={"title": {"text": t_title}, "anchor": "y2"},
                                             yaxis={"domain": [0.56, 1], "title": {"text": "SP / PV"}},
                                             yaxis2={"domain": [0, 0.44], "title": {"text": "OP / MV (%)"}})}
 
@@ -370,10 +381,14 @@ def export_html(report: Mapping, *, series: Mapping | None = None, history: Sequ
         parts.append("<section><h2>Evidence</h2><p class='na'>not available</p></section>")
     eps = _get(report, "plots.stickslip.episodes")
     if isinstance(eps, list) and eps:
-        rows = [[x.get("start"), x.get("stop"), x.get("op_travel"), x.get("pv_jump")] for x in eps[:50]
-                if isinstance(x, Mapping)]
+        # plant time where the loop has it (app.schemas.with_plant_time), else s from the record's start
+        plant = any(isinstance(x, Mapping) and x.get("start_at") for x in eps)
+        when = ("start_at", "stop_at") if plant else ("t_start", "t_stop")
+        rows = [[x.get(when[0], x.get("start")), x.get(when[1], x.get("stop")), x.get("lasted", "–"),
+                 x.get("op_travel"), x.get("pv_jump")] for x in eps[:50] if isinstance(x, Mapping)]
+        head = ["start (UTC)", "stop (UTC)"] if plant else ["start (s)", "stop (s)"]
         parts.append("<section><h2>Stick-slip episodes</h2>"
-                     f"{_table(['start (s)', 'stop (s)', 'OP travel (%)', 'PV jump'], rows)}</section>")
+                     f"{_table([*head, 'lasted', 'OP travel (%)', 'PV jump'], rows)}</section>")
     mc = report.get("model_check") or {}
     findings = [f for f in (mc.get("findings") or []) if isinstance(f, Mapping)]
     mc_rows = [["baseline", str(_get(mc, "baseline.model") or "–"), _get(mc, "baseline.nrmse")],

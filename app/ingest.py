@@ -439,12 +439,15 @@ class _TimeParser:
         if self.kind is None:
             finite = t[np.isfinite(t)]
             self.kind = "seconds"
-            if self.name.lower() != "t" and finite.size:
+            if finite.size:
                 med = float(np.median(finite))
                 steps = np.diff(finite[:1000])
-                if 1e4 <= med <= 1e5 and (steps.size == 0 or np.median(np.abs(steps)) < 0.01):
+                if (self.name.lower() != "t" and 1e4 <= med <= 1e5
+                        and (steps.size == 0 or np.median(np.abs(steps)) < 0.01)):
                     self.kind = "excel"
                 elif med > 1e11:
+                    # Unix milliseconds (a t column of seconds would span 3000 years): the upload
+                    # reads them as the append path does, and says so
                     self.kind = "epoch ms"
         if self.kind == "excel":
             t = (t - 25569.0) * 86400.0  # Excel day 25569 is 1970-01-01
@@ -468,7 +471,8 @@ class _TimeParser:
         if self.kind == "excel":
             out.append(f"time column {self.name!r} read as Excel serial days")
         elif self.kind == "epoch ms":
-            out.append(f"time column {self.name!r} read as Unix milliseconds")
+            out.append(f"time column {self.name!r} read as Unix milliseconds (values over 1e11, "
+                       "epoch-ms magnitudes): divided by 1000 to seconds; send seconds or ISO 8601 stamps to avoid this")
         if self.bad:
             ex = f" ({', '.join(self.bad_examples)})" if self.bad_examples else " (blank)"
             out.append(f"{self.bad} rows with an unreadable time stamp{ex} were dropped")

@@ -27,11 +27,12 @@ import threading
 import time
 import uuid
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from app.schemas import clock_of, duration, iso, with_plant_time
 from app.settings import (
     DEFAULT_MAX_APPEND_SAMPLES,
     DEFAULT_MAX_INTERP_GAP_S,
@@ -214,6 +215,7 @@ class AcceptedFiles:
     job_id: str
     loops: list[str]
     files: list[dict]
+    replaced: list[str] = field(default_factory=list)
 
 
 def accept_files(store: Store, data_dir: pathlib.Path, paths: Sequence[tuple[str, pathlib.Path]], *,
@@ -267,8 +269,13 @@ def accept_files(store: Store, data_dir: pathlib.Path, paths: Sequence[tuple[str
         raise
     if not rows:
         raise UnusableData("; ".join(f"{o['file']}: {o['error']}" for o in outcomes) or "no files in the upload")
+    # A loop of a stored name is replaced (its earlier analyses stay in its history): say so.
+    replaced = [name for name in rows if store.get_loop(name) is not None]
+    for o in outcomes:
+        o["notes"] += [f"loop {name!r} already existed: its data were replaced by this file's (earlier analyses "
+                       "stay in its history)" for name in o["loops"] if name in replaced]
     job_id = store.accept_dataset(dataset_id, outcomes, list(rows.values()), kind=kind)
-    return AcceptedFiles(dataset_id=dataset_id, job_id=job_id, loops=list(rows), files=outcomes)
+    return AcceptedFiles(dataset_id=dataset_id, job_id=job_id, loops=list(rows), files=outcomes, replaced=replaced)
 
 
 def _account(outcomes: list[dict], rows: dict[str, dict], shown: str, res: dict) -> None:
@@ -289,14 +296,17 @@ def _account(outcomes: list[dict], rows: dict[str, dict], shown: str, res: dict)
 
 def append_samples(store: Store, files: LoopFiles, loop: str, path: pathlib.Path, *, content_type: str,
                    mapping: Any = None, tag_roles: dict | None = None, window_s: float,
-                   debounce_s: float, limits: DataLimits = DataLimits()) -> dict:
+                   debounce_s: float, limits: DataLimits = DataLimits(), allow_gap: bool = False) -> dict:
     """Append a historian's rows (CSV, or a PI Web API streamsets/recorded body) to ``loop``.
 
     The rows continue the loop's grid (``app.ingest.append_rows``); the new samples are
     written as a durable Parquet part before the loop's row count is committed and its
     rolling analysis (re)queued. The body is parsed before the loop's append lock is
     taken (a slow body never holds up the loop's other appends). Returns
-    ``{appended, n, job_id, not_before, notes}``.
+    ``{appended, n, job_id, not_before, notes, missing}``. A first new row more than one sample
+    after the loop's last is said in ``notes``; more than ``limits.max_interp_gap_s`` after it,
+    the append is refused unless ``allow_gap`` (then the samples between are stored as missing
+    and counted in ``missing``): a wrong clock must not leave the record a gap nobody asked for.
 
     Raises
     ------
@@ -306,7 +316,7 @@ def append_samples(store: Store, files: LoopFiles, loop: str, path: pathlib.Path
         More than ``limits.max_append_samples`` new samples, or the loop would pass
         ``limits.max_loop_samples``; the loop is left as it was.
     UnusableData
-        Unparseable body.
+        Unparseable body; a gap over the limit without ``allow_gap``.
     """
     from app.ingest import IngestError, read_pi_webapi, read_rows
 
@@ -323,7 +333,7 @@ def append_samples(store: Store, files: LoopFiles, loop: str, path: pathlib.Path
         path.unlink(missing_ok=True)
     with _append_lock(loop):
         return _append_locked(store, files, loop, batch, window_s=window_s, debounce_s=debounce_s,
-                              limits=limits)
+                              limits=limits, allow_gap=allow_gap)
 
 
 def delete_loop(store: Store, files: LoopFiles, loop: str) -> dict | None:
@@ -352,7 +362,7 @@ def _append_lock(loop: str) -> threading.Lock:
 
 
 def _append_locked(store: Store, files: LoopFiles, loop: str, batch: Any, *, window_s: float,
-                   debounce_s: float, limits: DataLimits) -> dict:
+                   debounce_s: float, limits: DataLimits, allow_gap: bool = False) -> dict:
     from app.ingest import append_rows
 
     rec = store.get_loop(loop)
@@ -370,6 +380,23 @@ def _append_locked(store: Store, files: LoopFiles, loop: str, batch: Any, *, win
         raise TooLarge(
             f"loop {loop!r} holds {rec.n} samples; {int(new)} more would pass the limit of "
             f"{limits.max_loop_samples} samples per loop (LOOPSCOPE_MAX_LOOP_SAMPLES); nothing was appended")
+    notes = list(batch.notes)
+    first = min((float(t[t > rec.t_end][0]) for t, _ in batch.series.values() if np.any(t > rec.t_end)),
+                default=None)
+    gap = 0.0 if first is None else first - rec.t_end
+    between = int(np.floor(gap / rec.ts + 1e-9)) - 1
+    if first is not None and between > 0:
+        said = (f"the first new row (t = {_plant(first)}) is {duration(gap)} after the last sample of loop "
+                f"{loop!r} (t = {_plant(rec.t_end)})")
+        if gap > limits.max_interp_gap_s and not allow_gap:
+            raise UnusableData(
+                f"{said}, longer than the gap limit of {duration(limits.max_interp_gap_s)} "
+                "(LOOPSCOPE_MAX_INTERP_GAP_S); nothing was appended. Send the rows from the last sample on, "
+                "or, where the historian has no data for that interval, repeat with ?allow_gap=true to store "
+                f"the {between} samples between as missing")
+        notes.append(f"{said}: the {between} samples between are stored as missing (gap over "
+                     f"{duration(limits.max_interp_gap_s)})" if gap > limits.max_interp_gap_s else
+                     f"{said}: the {between} samples between are interpolated linearly")
     # append_rows only needs the loop's grid and its last samples: read a short tail.
     tail = files.loop(rec, window_s=100 * rec.ts)
     try:
@@ -378,7 +405,7 @@ def _append_locked(store: Store, files: LoopFiles, loop: str, batch: Any, *, win
         raise UnusableData(f"the appended rows do not fit loop {loop!r}: {e}") from None
     k = longer.n - tail.n
     if k <= 0:
-        return {"appended": 0, "n": rec.n, "job_id": None, "not_before": None, "notes": list(batch.notes)}
+        return {"appended": 0, "n": rec.n, "job_id": None, "not_before": None, "notes": notes, "missing": 0}
 
     @dataclass(frozen=True)
     class _Part:
@@ -393,8 +420,14 @@ def _append_locked(store: Store, files: LoopFiles, loop: str, batch: Any, *, win
                  mv=None if longer.mv is None else longer.mv[tail.n:])
     files.write_part(rec.key, rec.version, f"part-{time.time_ns():020d}-{uuid.uuid4().hex[:8]}", part)
     job_id = store.record_append(loop, k, float(part.t[-1]), window_s, debounce_s)
+    missing = int(np.sum(~np.isfinite(part.pv) & ~np.isfinite(part.op)))
     return {"appended": k, "n": rec.n + k, "job_id": job_id, "not_before": time.time() + debounce_s,
-            "notes": list(batch.notes)}
+            "notes": notes, "missing": missing}
+
+
+def _plant(t: float) -> str:
+    """A time of a loop in its reader's terms: ISO 8601 UTC on a plant clock, else seconds."""
+    return (iso(t) or "") if clock_of(t) == "plant" else f"{t:g} s"
 
 
 class JobRunner:
@@ -620,6 +653,8 @@ class JobRunner:
                 self.store.requeue_item(item["id"])
                 return
             out = {"report": None, "error": f"{type(e).__name__}: {e} (after {tries} attempts)", "elapsed_s": 0.0}
+        if isinstance(out.get("report"), dict):  # the engine counts samples; the loop's clock is the app's
+            out["report"] = with_plant_time(out["report"], item["t_start"], item["t_end"])
         if item.get("note") and isinstance(out.get("report"), dict):
             dq = out["report"].setdefault("data_quality", {})
             if isinstance(dq, dict):

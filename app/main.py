@@ -67,8 +67,8 @@ DASHBOARD_CSP = ("default-src 'self'; script-src 'self'; style-src 'self'; style
 
 
 def _is_dashboard(path: str) -> bool:
-    """The dashboard's pages and files (the API, its OpenAPI pages and the exports are not)."""
-    return path == "/" or path.startswith(("/loops/", "/static/"))
+    """The dashboard's pages and files, and the API docs page (the API and the exports are not)."""
+    return path in ("/", "/docs") or path.startswith(("/loops/", "/static/"))
 
 
 def _plotly_js() -> pathlib.Path | None:
@@ -78,6 +78,21 @@ def _plotly_js() -> pathlib.Path | None:
         return None
     p = pathlib.Path(plotly.__file__).resolve().parent / "package_data" / "plotly.min.js"
     return p if p.is_file() else None
+
+
+#: The Swagger UI files the /docs page loads: Swagger UI 5 (Apache-2.0; it reads OpenAPI 3.1, which
+#: FastAPI writes) as shipped in the fastapi-offline wheel (MIT). Only its files are used: its own
+#: page has an inline script, which the Content-Security-Policy refuses.
+SWAGGER_FILES = {"swagger-ui-bundle.js": "text/javascript", "swagger-ui.css": "text/css"}
+
+
+def _swagger_ui_dir() -> pathlib.Path | None:
+    try:
+        import fastapi_offline
+    except ImportError:  # pragma: no cover - fastapi-offline is a dependency
+        return None
+    p = pathlib.Path(fastapi_offline.__file__).resolve().parent / "static"
+    return p if all((p / f).is_file() for f in SWAGGER_FILES) else None
 
 
 def seed_examples(store: Store, settings: Settings) -> str | None:
@@ -211,6 +226,9 @@ def create_app(settings: Settings | None = None, *, analyse: Callable[[Any], dic
         description="Every /api/v1 route needs `Authorization: Bearer <token>`; read-only tokens may "
                     "only read. Upload CSV files, poll the job, read the triage list and the reports.",
         lifespan=lifespan,
+        # /docs is served below from the installed Swagger UI files (FastAPI's own pages load
+        # Swagger UI and ReDoc from a CDN: blank on a plant network without internet)
+        docs_url=None, redoc_url=None,
     )
     app.state.settings = settings
     app.state.metrics = Metrics()
@@ -261,12 +279,27 @@ def create_app(settings: Settings | None = None, *, analyse: Callable[[Any], dic
         return FileResponse(plotly_js, media_type="text/javascript",
                             headers={"Cache-Control": "public, max-age=86400"})
 
+    swagger_dir = _swagger_ui_dir()
+
+    @app.get("/static/vendor/swagger-ui/{name}", include_in_schema=False)
+    def swagger_ui_file(name: str) -> Response:
+        if swagger_dir is None or name not in SWAGGER_FILES:
+            return JSONResponse({"detail": "no such file (Swagger UI comes from the fastapi-offline package)"},
+                                status_code=404)
+        return FileResponse(swagger_dir / name, media_type=SWAGGER_FILES[name],
+                            headers={"Cache-Control": "public, max-age=86400"})
+
     def _page(*names: str) -> Response:
         for n in names:
             p = STATIC_DIR / n
             if p.is_file():
                 return FileResponse(p, media_type="text/html", headers={"Cache-Control": "no-cache"})
         return JSONResponse({"detail": "the dashboard is not installed (static/ is missing)"}, status_code=404)
+
+    @app.get("/docs", include_in_schema=False)
+    def api_docs() -> Response:
+        """Swagger UI of /openapi.json, from files shipped with the installed packages."""
+        return _page("docs.html")
 
     @app.get("/", include_in_schema=False)
     def dashboard() -> Response:

@@ -610,7 +610,7 @@ class Store:
             analyses, analyses.c.id == latest.c.aid)
         cols = [loops.c.name.label("loop"), analyses.c.verdict, analyses.c.cause, analyses.c.S,
                 analyses.c.period, analyses.c.probability, analyses.c.warnings, analyses.c.marginal_reasons,
-                analyses.c.created_at.label("analysed_at")]
+                analyses.c.created_at.label("analysed_at"), analyses.c.t_start, analyses.c.t_end]
         conds = []
         if verdict:
             conds.append(analyses.c.verdict == verdict)
@@ -625,15 +625,19 @@ class Store:
         # Severity first: stiction, then inconclusive, then the rest; larger S first.
         rank = case((analyses.c.verdict == "stiction", 0), (analyses.c.verdict == "inconclusive", 1),
                     (analyses.c.verdict == "no_stiction", 2), else_=3)
+        # '-': healthiest first; loops not analysed yet stay last either way
+        back = case((analyses.c.verdict == "no_stiction", 0), (analyses.c.verdict == "inconclusive", 1),
+                    (analyses.c.verdict == "stiction", 2), else_=3)
         orders = {
             "severity": [rank, analyses.c.S.desc().nulls_last(), loops.c.name],
+            "-severity": [back, analyses.c.S.asc().nulls_last(), loops.c.name],
+            "verdict": [rank, loops.c.name], "-verdict": [back, loops.c.name],
             "loop": [loops.c.name], "-loop": [loops.c.name.desc()],
             "S": [analyses.c.S.asc().nulls_last(), loops.c.name], "-S": [analyses.c.S.desc().nulls_last(), loops.c.name],
             "period": [analyses.c.period.asc().nulls_last(), loops.c.name],
             "-period": [analyses.c.period.desc().nulls_last(), loops.c.name],
             "analysed_at": [analyses.c.created_at.asc().nulls_last(), loops.c.name],
             "-analysed_at": [analyses.c.created_at.desc().nulls_last(), loops.c.name],
-            "verdict": [analyses.c.verdict.asc().nulls_last(), loops.c.name],
         }
         with self.engine.connect() as conn:
             qsel = select(*cols).select_from(j)

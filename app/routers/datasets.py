@@ -185,6 +185,18 @@ class _Sink:
             self._fh = None
 
 
+#: app.ingest's messages name the CLI's flag; an API or dashboard user sets the mapping elsewhere.
+_CLI_MAP = re.compile(r"(?:pass )?--map '([^']*)'")
+UPLOAD_MAPPING = "the form field `mapping`; in the dashboard, the column choices of the upload preview"
+APPEND_MAPPING = "the query parameter `mapping`"
+
+
+def api_words(text: str, where: str = UPLOAD_MAPPING) -> str:
+    """An ingest message in the API's terms: the column mapping as ``where`` says, not ``--map``."""
+    text = text.replace(" (CLI --map, API field mapping)", f" ({where})")
+    return _CLI_MAP.sub(lambda m: f"set the column mapping {m.group(1)} ({where})", text)
+
+
 def json_object_param(text: str, what: str) -> dict:
     """A JSON object sent as a form field or query parameter (``mapping``, ``tag_roles``); 422 otherwise."""
     example = ('{"FIC101.PV": "pv", "FIC101.OP": "op"}' if what == "tag_roles"
@@ -229,6 +241,7 @@ def new_tmp_dir(data_dir: pathlib.Path) -> pathlib.Path:
     "", status_code=status.HTTP_202_ACCEPTED, response_model=DatasetAccepted,
     summary="Upload CSV files (multipart, streamed to disk)", openapi_extra={"requestBody": _UPLOAD_SCHEMA},
     responses={403: {"model": Problem, "description": "read-only token"},
+               415: {"model": Problem, "description": "the body is not multipart/form-data (with a boundary)"},
                413: {"model": Problem, "description": "over the size limit, too many parts, more samples "
                      "than LOOPSCOPE_MAX_UPLOAD_SAMPLES"},
                422: {"model": Problem, "description": "no usable loop in the files (the reason per file)"},
@@ -282,7 +295,7 @@ async def upload(request: Request, store: StoreDep, settings: SettingsDep, _who:
         except TooLarge as e:
             raise Refused(413, str(e)) from None
         except UnusableData as e:
-            raise Refused(422, str(e)) from None
+            raise Refused(422, api_words(str(e))) from None
     except Refused as r:
         raise HTTPException(r.status_code, detail=r.detail) from None
     finally:
@@ -291,7 +304,9 @@ async def upload(request: Request, store: StoreDep, settings: SettingsDep, _who:
     request.app.state.runner.wake()
     request.app.state.metrics.jobs.labels("upload").inc()
     return DatasetAccepted(dataset_id=acc.dataset_id, loops=acc.loops, job_id=acc.job_id,
-                           files=[FileOutcome(**f) for f in acc.files])
+                           files=[FileOutcome(**{**f, "error": f["error"] and api_words(f["error"]),
+                                                 "notes": [api_words(n) for n in f["notes"]]})
+                                  for f in acc.files], replaced=acc.replaced)
 
 
 async def stream_body_to(request: Request, path: pathlib.Path, limit: int) -> int:

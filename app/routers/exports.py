@@ -23,7 +23,7 @@ from app import figures
 from app.auth import Reader
 from app.routers import API_PREFIX, ERRORS, FilesDep, StoreDep
 from app.routers.loops import Q_HELP, Q_PATTERN, Cause, Sort, read_downsampled
-from app.schemas import Problem, iso
+from app.schemas import Problem, clock_of, iso
 
 router = APIRouter(prefix=API_PREFIX, tags=["exports"], responses=ERRORS)
 
@@ -31,7 +31,14 @@ router = APIRouter(prefix=API_PREFIX, tags=["exports"], responses=ERRORS)
 EXPORT_TREND_POINTS = 2000
 #: Rows fetched per page while streaming the CSV (bounded memory for thousands of loops).
 CSV_PAGE = 500
-CSV_COLUMNS = ("loop", "verdict", "cause", "S", "period", "warnings", "analysed_at")
+CSV_COLUMNS = ("loop", "verdict", "cause", "S", "period", "warnings", "analysed_at", "data_from", "data_to")
+
+
+def plant_text(t: float | None) -> str:
+    """A time of the loop's data as its reader knows it: ISO 8601 UTC on a plant clock, else s."""
+    if t is None:
+        return ""
+    return (iso(t) or "") if clock_of(t) == "plant" else f"{t:.6g}"
 
 
 def _filename(loop: str, ext: str) -> str:
@@ -73,7 +80,8 @@ async def export_html(loop: str, store: StoreDep, files: FilesDep, _who: Reader)
         n, td, cd = read_downsampled(files, rec, None, None, EXPORT_TREND_POINTS)
         series = None
         if n:
-            series = {"t": [float(v) for v in td], **{c: _list(v) for c, v in cd.items()}}
+            series = {"t": [float(v) for v in td], "clock": clock_of(rec.t0),
+                      **{c: _list(v) for c, v in cd.items()}}
         history = [{"analysed_at": iso(h["analysed_at"]), "S": h["S"], "verdict": h["verdict"]}
                    for h in store.history(loop)]
         return figures.export_html(got["report"], series=series, history=history,
@@ -94,7 +102,8 @@ async def triage_csv(
     q: Annotated[str | None, Query(max_length=200, pattern=Q_PATTERN, description=Q_HELP)] = None,
     cause: Annotated[Cause | None, Query(description="as GET /api/v1/loops")] = None,
 ) -> StreamingResponse:
-    """Columns loop, verdict, cause, S, period, warnings (joined by "; "), analysed_at (ISO 8601 UTC).
+    """Columns loop, verdict, cause, S, period, warnings (joined by "; "), analysed_at (ISO 8601 UTC),
+    data_from, data_to (the analysed record: ISO 8601 UTC for loops with calendar time stamps, else s).
     A text cell starting with =, +, -, @, tab or CR gets a leading ' so spreadsheets show it as text."""
 
     def rows() -> Iterator[str]:
@@ -109,7 +118,8 @@ async def triage_csv(
                 w.writerow([csv_text(r["loop"]), csv_text(r["verdict"] or ""), csv_text(r["cause"] or ""),
                             "" if r["S"] is None else f"{r['S']:.6g}",
                             "" if r["period"] is None else f"{r['period']:.6g}",
-                            csv_text("; ".join(r["warnings"] or [])), iso(r["analysed_at"]) or ""])
+                            csv_text("; ".join(r["warnings"] or [])), iso(r["analysed_at"]) or "",
+                            plant_text(r["t_start"]), plant_text(r["t_end"])])
             yield buf.getvalue()
             buf.seek(0)
             buf.truncate()

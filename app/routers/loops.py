@@ -22,15 +22,25 @@ from fastapi.responses import JSONResponse, Response
 from app.auth import Admin, Reader
 from app.jobs import DataLimits, TooLarge, UnusableData, append_samples, delete_loop
 from app.routers import API_PREFIX, ERRORS, FilesDep, SettingsDep, StoreDep
-from app.routers.datasets import Refused, json_object_param, new_tmp_dir, stream_body_to
+from app.routers.datasets import (
+    APPEND_MAPPING,
+    Refused,
+    api_words,
+    json_object_param,
+    new_tmp_dir,
+    stream_body_to,
+)
 from app.schemas import (
     History,
     HistoryPoint,
     Problem,
+    Report,
     SamplesAccepted,
     Series,
     TriageList,
     TriageRow,
+    clock_of,
+    instant,
     iso,
 )
 
@@ -41,8 +51,12 @@ log = logging.getLogger("loopscope")
 Q_PATTERN = r"^[^\x00-\x1f\x7f]*$"
 Q_HELP = "substring of the loop name (case-insensitive; no control characters)"
 
-Sort = Literal["severity", "loop", "-loop", "S", "-S", "period", "-period", "analysed_at", "-analysed_at",
-               "verdict"]
+Sort = Literal["severity", "-severity", "verdict", "-verdict", "loop", "-loop", "S", "-S", "period", "-period",
+               "analysed_at", "-analysed_at"]
+SORT_HELP = ("severity: stiction (larger S first), inconclusive, no_stiction, then loops not analysed yet; "
+             "verdict: the same groups, by name within each; '-severity', '-verdict': healthiest first "
+             "(not analysed still last); a column (loop, S, period, analysed_at) ascending, '-' descending; "
+             "ties by loop name")
 #: The report's causes (CONTRACT section 3).
 Cause = Literal["stiction", "external_disturbance", "tuning", "none", "unknown", "stuck_valve_or_dead_instrument"]
 
@@ -62,7 +76,7 @@ _REPORT_EXAMPLE = {
 @router.get("", response_model=TriageList, summary="The triage list")
 async def list_loops(
     store: StoreDep, _who: Reader,
-    sort: Annotated[Sort, Query(description="severity (stiction first, larger S first), or a column; '-' = descending")] = "severity",
+    sort: Annotated[Sort, Query(description=SORT_HELP)] = "severity",
     verdict: Annotated[Literal["stiction", "no_stiction", "inconclusive"] | None, Query()] = None,
     cause: Annotated[Cause | None, Query(description="the report's cause, e.g. stuck_valve_or_dead_instrument")] = None,
     q: Annotated[str | None, Query(max_length=200, pattern=Q_PATTERN, description=Q_HELP)] = None,
@@ -100,7 +114,7 @@ async def _analysis(store: Any, loop: str, analysis_id: int | None, *,
 
 
 @router.get("/{loop:path}/report", summary="The loop's report (CONTRACT section 3)",
-            response_model=dict[str, Any],
+            response_model=Report,
             responses={200: {"content": {"application/json": {"example": _REPORT_EXAMPLE}}},
                        404: {"model": Problem}, 409: {"model": Problem, "description": "not analysed yet"}})
 async def get_report(
@@ -219,31 +233,62 @@ def _list(x: np.ndarray | None) -> list[float | None] | None:
     return [None if not np.isfinite(v) else float(v) for v in x]
 
 
+def _query_time(loop: str, rec: Any, value: str | None, name: str) -> float | None:
+    """``start``/``end`` as the loop's seconds; 422 in FastAPI's own shape, naming the parameter."""
+    if value is None:
+        return None
+    try:
+        t = instant(value, name)
+        if clock_of(rec.t0) == "relative" and not _is_number(value):
+            raise ValueError(f"{name}: loop {loop!r} has no calendar time stamps (its t column counts seconds "
+                             f"from the record's start, {rec.t0:g} to {rec.t_end:g}); give {name} in seconds")
+    except ValueError as e:
+        raise HTTPException(422, detail=[{"loc": ["query", name], "type": "value_error", "msg": str(e)}]) from None
+    return t
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+_TIME_HELP = ("s on the loop's axis (the t of this reply: Unix epoch seconds for a loop with calendar time "
+              "stamps), or an ISO 8601 time stamp such as 2026-01-01T08:00:00Z (no zone: UTC)")
+
+
 @router.get("/{loop:path}/series", response_model=Series, summary="Trend data, downsampled for plotting",
             responses={404: {"model": Problem}, 422: {"model": Problem, "description": "bad range or parameters"}})
 async def get_series(
     loop: str, store: StoreDep, files: FilesDep, _who: Reader,
-    start: Annotated[float | None, Query(description="first time, s (default: the start)")] = None,
-    end: Annotated[float | None, Query(description="last time, s (default: the end)")] = None,
+    start: Annotated[str | None, Query(max_length=64, description="first time (default: the start), " + _TIME_HELP)
+                     ] = None,
+    end: Annotated[str | None, Query(max_length=64, description="last time (default: the end), " + _TIME_HELP)
+                   ] = None,
     max_points: Annotated[int, Query(ge=10, le=100_000)] = 2000,
 ) -> Series:
-    """SP, PV, OP, MV between ``start`` and ``end`` (seconds), at most ``max_points`` points."""
+    """SP, PV, OP, MV between ``start`` and ``end``, at most ``max_points`` points. ``clock`` says
+    whether ``t`` is the plant's calendar time (epoch seconds) or seconds from the record's start."""
     rec = await _known(store, loop)
-    if start is not None and end is not None and end < start:
+    t_lo, t_hi = _query_time(loop, rec, start, "start"), _query_time(loop, rec, end, "end")
+    if t_lo is not None and t_hi is not None and t_hi < t_lo:
         # The shape of FastAPI's own 422 (HTTPValidationError), as the OpenAPI document says.
         raise HTTPException(422, detail=[{"loc": ["query", "end"], "type": "value_error",
                                           "msg": f"end ({end}) must not be before start ({start})"}])
 
     def load() -> Series:
-        n, td, cd = read_downsampled(files, rec, start, end, max_points)
+        n, td, cd = read_downsampled(files, rec, t_lo, t_hi, max_points)
         has = {c: bool(np.isfinite(cd[c]).any()) for c in ("sp", "mv")}
-        return Series(loop=loop, ts=rec.ts, n=n, downsampled=td.shape[0] < n, t=[float(v) for v in td],
+        return Series(loop=loop, ts=rec.ts, clock=clock_of(rec.t0), n=n, downsampled=td.shape[0] < n,
+                      t=[float(v) for v in td],
                       pv=_list(cd["pv"]), op=_list(cd["op"]), sp=_list(cd["sp"]) if has["sp"] else None,
                       mv=_list(cd["mv"]) if has["mv"] else None)
 
     def bounded() -> Series:
-        lo = rec.t0 if start is None else max(start, rec.t0)
-        hi = rec.t_end if end is None else min(end, rec.t_end)
+        lo = rec.t0 if t_lo is None else max(t_lo, rec.t0)
+        hi = rec.t_end if t_hi is None else min(t_hi, rec.t_end)
         # Long ranges of long loops are read a couple at a time: bounded memory under load.
         with _BIG_READS if (hi - lo) / rec.ts > BIG_READ_SAMPLES else contextlib.nullcontext():
             return load()
@@ -266,6 +311,8 @@ async def append(
     mapping: Annotated[str | None, Query(max_length=4096, description="column roles as JSON (CSV bodies)")] = None,
     tag_roles: Annotated[str | None, Query(max_length=4096, description="PI stream name/path/WebId -> role as "
                                            "JSON (default: <loop>.SP/PV/OP/POS)")] = None,
+    allow_gap: Annotated[bool, Query(description="store a gap longer than LOOPSCOPE_MAX_INTERP_GAP_S before the "
+                                     "first new row as missing samples (default: refuse it with 422)")] = False,
 ) -> SamplesAccepted:
     """Append rows to a stored loop and (re)queue its rolling analysis of the latest window.
 
@@ -273,6 +320,11 @@ async def append(
     long. JSON bodies (``application/json``): a PI Web API ``streamsets/recorded`` response
     as-is; values that are not good or not numbers are missing. Rows already stored are
     ignored. Appends within the debounce interval share one rolling analysis.
+
+    A first new row more than one sample after the loop's last is said in ``notes`` (the samples
+    between are interpolated); one more than the gap limit (``LOOPSCOPE_MAX_INTERP_GAP_S``) after
+    it is refused with 422 and nothing is stored, unless ``allow_gap=true``: then the samples
+    between are stored as missing and counted in ``missing``.
     """
     await _known(store, loop)
     ctype = request.headers.get("content-type", "text/csv").lower()
@@ -298,11 +350,11 @@ async def append(
             out = await run_in_threadpool(
                 append_samples, store, files, loop, path, content_type=ctype, mapping=maps, tag_roles=roles,
                 window_s=settings.rolling_window_s, debounce_s=settings.rolling_debounce_s,
-                limits=DataLimits.from_settings(settings))
+                limits=DataLimits.from_settings(settings), allow_gap=allow_gap)
         except TooLarge as e:
             raise Refused(413, str(e)) from None
         except UnusableData as e:
-            raise Refused(422, str(e)) from None
+            raise Refused(422, api_words(str(e), APPEND_MAPPING)) from None
         except KeyError:
             raise Refused(404, f"no loop {loop!r}") from None
     except Refused as r:
@@ -314,7 +366,7 @@ async def append(
         request.app.state.metrics.jobs.labels("rolling").inc()
         request.app.state.runner.wake()
     return SamplesAccepted(loop=loop, appended=out["appended"], n=out["n"], job_id=out["job_id"],
-                           not_before=iso(out["not_before"]), notes=out["notes"])
+                           not_before=iso(out["not_before"]), notes=out["notes"], missing=out["missing"])
 
 
 @router.delete("/{loop:path}", status_code=status.HTTP_204_NO_CONTENT, response_class=Response,

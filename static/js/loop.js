@@ -137,7 +137,13 @@ function renderEvidence(r) {
   const sbox = document.getElementById("stickslip-table");
   if (!Array.isArray(ss)) sbox.replaceChildren(el("p", { class: "na" }, "stick-slip episodes not available"));
   else if (!ss.length) sbox.replaceChildren(el("p", { class: "muted" }, "no stick-slip episode found"));
-  else sbox.replaceChildren(table(["start (s)", "stop (s)", "OP travel (%)", "PV jump"], ss.slice(0, 50).map((x) => [fmt(x.start, 0), fmt(x.stop, 0), fmt(x.op_travel, 2), fmt(x.pv_jump, 3)])));
+  else {
+    // plant time (ISO stamps) or the time on the trend's axis; "show" zooms the trend onto it
+    const plant = ss.some((x) => x.start_at);
+    const when = (x, k) => (x[k + "_at"] ? x[k + "_at"].replace("T", " ").replace(/(\.\d+)?Z$/, "") : Number.isFinite(x["t_" + k]) ? P.duration(x["t_" + k]) : `sample ${fmt(x[k], 0)}`);
+    const show = (x) => (Number.isFinite(x.t_start) ? el("button", { type: "button", class: "link", "data-episode": String(x.t_start), onclick: () => showOnTrend(x.t_start, x.t_stop) }, "show on trend") : "");
+    sbox.replaceChildren(table([plant ? "start (UTC)" : "start", plant ? "stop (UTC)" : "stop", "lasted", "OP travel (%)", "PV jump", ""], ss.slice(0, 50).map((x) => [when(x, "start"), when(x, "stop"), x.lasted ?? "–", fmt(x.op_travel, 2), fmt(x.pv_jump, 3), show(x)])));
+  }
 }
 
 function renderModelCheck(r) {
@@ -336,6 +342,16 @@ async function runWhatif() {
 let overview = null;
 let fullRange = null;
 let refineSeq = 0;
+let axis = null; // P.timeAxis of the loop: plant time or readable durations
+
+/** Zoom the trend onto [a, b] (s on the loop's axis) with some context either side. */
+function showOnTrend(a, b) {
+  const node = document.getElementById("trend-plot");
+  if (!axis || !node.layout) return;
+  const pad = Math.max(b - a, 1) * 2;
+  node.scrollIntoView({ block: "center" });
+  return Plotly.relayout(node, { "xaxis.range": [axis.toX(a - pad), axis.toX(b + pad)] });
+}
 
 function merge(ov, det, lo, hi) {
   // Overview outside [lo, hi], full detail inside: the range slider keeps the whole record.
@@ -353,12 +369,15 @@ function merge(ov, det, lo, hi) {
 
 async function loadTrends() {
   try {
-    overview = P.normSeries(await api(`${base}/series?max_points=${MAX_POINTS}`));
-    if (!overview) return na("trend-plot", "no trend data stored for this loop");
+    const res = await api(`${base}/series?max_points=${MAX_POINTS}`);
+    const raw = P.normSeries(res);
+    if (!raw) return na("trend-plot", "no trend data stored for this loop");
+    axis = P.timeAxis(raw.clock, raw.t[raw.t.length - 1] - raw.t[0]);
+    overview = P.normSeries(res, axis);
     const nums = overview.t.filter((x) => typeof x === "number");
     fullRange = nums.length ? [nums[0], nums[nums.length - 1]] : undefined;
     const node = document.getElementById("trend-plot");
-    await Plotly.react(node, P.trendTraces(overview), P.trendLayout(fullRange), CONFIG);
+    await Plotly.react(node, P.trendTraces(overview), P.trendLayout(fullRange, axis), CONFIG);
     let timer = null;
     node.on("plotly_relayout", (ev) => {
       const lo = ev["xaxis.range[0]"] ?? (ev["xaxis.range"] && ev["xaxis.range"][0]);
@@ -378,7 +397,7 @@ function zoomBy(kind) {
   const node = document.getElementById("trend-plot");
   if (!fullRange || !node.layout || !node.layout.xaxis) return;
   const [f0, f1] = fullRange;
-  const [r0, r1] = (node.layout.xaxis.range || fullRange).map(Number);
+  const [r0, r1] = (node.layout.xaxis.range || fullRange).map((v) => axis.toX(axis.toS(v)));
   const w = r1 - r0;
   let lo = r0;
   let hi = r1;
@@ -395,14 +414,17 @@ function zoomBy(kind) {
 async function refine(range) {
   const seq = ++refineSeq;
   const node = document.getElementById("trend-plot");
-  const layout = P.trendLayout(fullRange);
+  const layout = P.trendLayout(fullRange, axis);
   if (!range) {
     await Plotly.react(node, P.trendTraces(overview), layout, CONFIG);
     return;
   }
-  const [lo, hi] = range.map(Number);
+  // axis values (Plotly's date strings on a plant clock) -> seconds; plant time is asked in ISO 8601
+  const [s0, s1] = range.map(axis.toS);
+  const [lo, hi] = [axis.toX(s0), axis.toX(s1)];
+  const q = (t) => encodeURIComponent(axis.type === "date" ? new Date(t * 1000).toISOString() : String(t));
   try {
-    const det = P.normSeries(await api(`${base}/series?start=${encodeURIComponent(lo)}&end=${encodeURIComponent(hi)}&max_points=${MAX_POINTS}`));
+    const det = P.normSeries(await api(`${base}/series?start=${q(s0)}&end=${q(s1)}&max_points=${MAX_POINTS}`), axis);
     if (seq !== refineSeq || !det) return;
     layout.xaxis = { ...layout.xaxis, autorange: false, range: [lo, hi] };
     node.dataset.refined = `${lo},${hi},${det.t.length}`;

@@ -168,12 +168,50 @@ export function modelPhaseFigure(mc) {
   return { data, layout: { ...BASE, xaxis: { title: { text: "OP (%)" } }, yaxis: { title: { text: "PV" } } } };
 }
 
-export function normSeries(res) {
+/** A /series answer's t (s) on `axis` (see timeAxis; none: as sent), with its clock. */
+export function normSeries(res, axis = null) {
   const s = res && (res.series || res);
   if (!s) return null;
   const t = arr(s.t || s.time || s.timestamp);
   if (!t.length) return null;
-  return { t, sp: arr(s.sp), pv: arr(s.pv), op: arr(s.op), mv: arr(s.mv) };
+  return { t: axis ? t.map(axis.toX) : t, clock: s.clock || "relative", sp: arr(s.sp), pv: arr(s.pv), op: arr(s.op), mv: arr(s.mv) };
+}
+
+const UNITS = [["d", 86400, 2 * 86400], ["h", 3600, 2 * 3600], ["min", 60, 600]];
+
+/** Parse a Plotly date-axis value ("2026-01-01 08:00:00.5", zone-less = UTC, or ms) to ms. */
+function dateMs(x) {
+  if (typeof x === "number") return x;
+  const text = String(x).trim().replace(" ", "T");
+  return Date.parse(/[zZ]$|[+-]\d\d:?\d\d$/.test(text) ? text : text + "Z");
+}
+
+/**
+ * The trend's time axis. A plant clock (the loop's stamps were ISO / PI / epoch; /series
+ * `clock: "plant"`) is a date axis in UTC, as the stamps were read; otherwise the time from the
+ * record's start in s, min, h or d by the record's span. toX: seconds -> axis value;
+ * toS: an axis value (also Plotly's date strings) -> seconds; label: seconds -> text as the ticks say.
+ */
+export function timeAxis(clock, spanS) {
+  if (clock === "plant") {
+    return {
+      type: "date", title: "time (UTC)", toX: (t) => t * 1000, toS: (x) => dateMs(x) / 1000,
+      label: (t) => (Number.isFinite(t) ? new Date(t * 1000).toISOString().replace("T", " ").replace(/\.\d+Z$/, "").replace(/Z$/, "") : "–"),
+    };
+  }
+  const [unit, size] = UNITS.find(([, , above]) => spanS >= above) || ["s", 1];
+  const digits = unit === "s" ? 0 : 2;
+  return { type: "linear", title: `t (${unit})`, toX: (t) => t / size, toS: (x) => Number(x) * size, label: (t) => (Number.isFinite(t) ? `${(t / size).toFixed(digits)} ${unit}` : "–") };
+}
+
+/** A duration in the unit read at a glance: 45 s, 12.5 min, 3.2 h, 5.0 d (as app.schemas.duration). */
+export function duration(s) {
+  if (!finite(s)) return "–";
+  const a = Math.abs(s);
+  if (a >= 2 * 86400) return `${(s / 86400).toFixed(1)} d`;
+  if (a >= 7200) return `${(s / 3600).toFixed(1)} h`;
+  if (a >= 120) return `${(s / 60).toFixed(1)} min`;
+  return `${Number(s.toPrecision(3))} s`;
 }
 
 export function trendTraces(s) {
@@ -188,13 +226,13 @@ export function trendTraces(s) {
   return tr;
 }
 
-export function trendLayout(full) {
+export function trendLayout(full, axis = null) {
   return {
     ...BASE,
     margin: { l: 55, r: 15, t: 10, b: 30 },
     legend: { orientation: "h", y: 1.08 },
     hovermode: "x unified",
-    xaxis: { title: { text: "t (s)" }, anchor: "y2", rangeslider: { visible: true, thickness: 0.1, ...(full ? { range: full, autorange: false } : {}) }, autorange: true },
+    xaxis: { title: { text: axis ? axis.title : "t (s)" }, type: axis ? axis.type : "linear", anchor: "y2", rangeslider: { visible: true, thickness: 0.1, ...(full ? { range: full, autorange: false } : {}) }, autorange: true },
     yaxis: { domain: [0.56, 1], title: { text: "SP / PV" } },
     yaxis2: { domain: [0, 0.44], title: { text: "OP / MV (%)" } },
   };

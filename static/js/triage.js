@@ -40,7 +40,7 @@ function writeUrlState() {
 }
 
 // Sort keys the API knows, and which can run both ways.
-const TWO_WAY = new Set(["loop", "S", "period", "analysed_at"]);
+const TWO_WAY = new Set(["loop", "S", "period", "analysed_at", "severity", "verdict"]);
 const sortParam = () => (state.desc && TWO_WAY.has(state.sort) ? "-" : "") + state.sort;
 
 function queryString({ limit = state.limit, offset = state.offset, verdict = state.verdict, cause = state.cause, q = state.q } = {}) {

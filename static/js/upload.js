@@ -93,6 +93,21 @@ function mb(n) {
   return n >= 1e6 ? (n / 1e6).toFixed(1) + " MB" : Math.max(1, Math.round(n / 1e3)) + " kB";
 }
 
+/** Say in the preview which loops exist already: the upload replaces their data. */
+async function noteExisting(info) {
+  for (const lp of info.loops.filter((x) => x.loop && x.loop.length <= 200)) {
+    try {
+      const res = await api("/loops?" + new URLSearchParams({ q: lp.loop, limit: "1000", offset: "0" }).toString());
+      if (((res && res.loops) || []).some((r) => r.loop === lp.loop)) {
+        lp.exists = true;
+        info.notes.push(`${lp.loop} exists already: uploading replaces its data (its earlier analyses stay in its history)`);
+      }
+    } catch {
+      // the preview works without it; the upload's reply says it too
+    }
+  }
+}
+
 export function initUpload({ onDone }) {
   const zone = document.getElementById("dropzone");
   const input = document.getElementById("file-input");
@@ -159,7 +174,9 @@ export function initUpload({ onDone }) {
       }
       const whole = file.size <= HEAD_BYTES;
       const text = await file.slice(0, HEAD_BYTES).text();
-      items.push({ file, info: inspectHead(file.name, text, whole) });
+      const info = inspectHead(file.name, text, whole);
+      await noteExisting(info);
+      items.push({ file, info });
     }
     render();
   };
