@@ -154,12 +154,16 @@ def test_appends_that_jump_far_ahead_are_refused_and_gaps_stay_gaps(hostile) -> 
         assert r.status_code == 413, r.text
         assert "LOOPSCOPE_MAX_APPEND_SAMPLES" in r.json()["detail"]
         assert series(c, "JUMP")["n"] == n0
-        # A 10 h hole (over the 8 h interpolation limit) then 100 rows: appended, the hole NaN.
+        # A 10 h hole (over the 8 h interpolation limit) then 100 rows: refused unless the gap is
+        # accepted (issue 18 finding 7); then appended, the hole NaN and counted as missing.
         t = 2999 + 36_000 + np.arange(100)
         rows = "".join(f"{ti},{50 + np.sin(ti):.3f},{40 + np.cos(ti):.3f}\n" for ti in t)
         r = c.post("/api/v1/loops/JUMP/samples", content=("t,pv,op\n" + rows).encode(), headers=CSV)
+        assert r.status_code == 422 and "allow_gap=true" in r.json()["detail"], r.text
+        assert series(c, "JUMP")["n"] == n0
+        r = c.post("/api/v1/loops/JUMP/samples?allow_gap=true", content=("t,pv,op\n" + rows).encode(), headers=CSV)
         assert r.status_code == 202, r.text
-        assert r.json()["appended"] == 36_099
+        assert r.json()["appended"] == 36_099 and r.json()["missing"] == 35_999
         hole = series(c, "JUMP", start=3100, end=2999 + 35_900)
         assert all(v is None for v in hole["pv"]), "the 10 h hole was interpolated"
         tail = series(c, "JUMP", start=2999 + 36_000)
@@ -173,7 +177,8 @@ def test_appends_grow_a_loop_to_the_cap_then_are_refused(hostile) -> None:  # no
         t_end, n, refused = 999.0, 1000, None
         for _ in range(12):
             t_end += 1_000_000
-            r = c.post("/api/v1/loops/GROW/samples", content=f"t,pv,op\n{t_end:.0f},1,2\n".encode(), headers=CSV)
+            r = c.post("/api/v1/loops/GROW/samples?allow_gap=true", content=f"t,pv,op\n{t_end:.0f},1,2\n".encode(),
+                       headers=CSV)
             if r.status_code != 202:
                 refused = r
                 break

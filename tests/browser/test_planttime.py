@@ -15,7 +15,13 @@ import urllib.parse
 
 import pytest
 
-from tests.browser.test_dashboard import JOB_TIMEOUT_MS, _drop_files, _plot_data, _sign_in_with_form, _trace
+from tests.browser.test_dashboard import (
+    JOB_TIMEOUT_MS,
+    _drop_files,
+    _plot_data,
+    _sign_in_with_form,
+    _trace,
+)
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(900)]
 
@@ -38,6 +44,11 @@ def _iso_sticky_csv() -> str:
 
 def _utc(text: str) -> dt.datetime:
     return dt.datetime.fromisoformat(text.strip()).replace(tzinfo=dt.UTC)
+
+
+def _axis_time(v: str | float) -> dt.datetime:
+    """A date axis's range value: Plotly's date string (UTC) or ms since the epoch."""
+    return dt.datetime.fromtimestamp(v / 1000, tz=dt.UTC) if isinstance(v, int | float) else _utc(v)
 
 
 def test_trend_ticks_and_episodes_read_in_plant_time(server, page, shot):
@@ -79,9 +90,10 @@ def test_trend_ticks_and_episodes_read_in_plant_time(server, page, shot):
     heads = table.locator("thead th").all_inner_texts()
     assert heads[:3] == ["start (UTC)", "stop (UTC)", "lasted"], heads
     first = table.locator("tbody tr").first
-    start, stop = (_utc(first.locator("td").nth(i).inner_text()) for i in (0, 1))
+    cells = first.locator("th, td")  # the first cell is the row's header
+    start, stop = (_utc(cells.nth(i).inner_text()) for i in (0, 1))
     assert T0 <= start <= stop <= T0 + dt.timedelta(seconds=N - 1), (start, stop)
-    assert re.fullmatch(r"[\d.]+ (s|min)", first.locator("td").nth(2).inner_text().strip())
+    assert re.fullmatch(r"[\d.]+ (s|min)", cells.nth(2).inner_text().strip())
     shot(page.locator("#stickslip-table"), "episodes")
 
     # ... and found on the trend: "show on trend" zooms onto it, the window refined from /series
@@ -89,9 +101,9 @@ def test_trend_ticks_and_episodes_read_in_plant_time(server, page, shot):
     first.get_by_role("button", name="show on trend").click()
     page.wait_for_function(f"(document.getElementById('trend-plot').dataset.refined || '') !== '{before}'",
                            timeout=30_000)
-    r0, r1 = page.evaluate("document.getElementById('trend-plot').layout.xaxis.range")
-    assert _utc(r0) <= start and stop <= _utc(r1), (r0, r1, start, stop)
-    assert (_utc(r1) - _utc(r0)).total_seconds() < N / 2, "the zoom shows the episode, not the record"
+    r0, r1 = map(_axis_time, page.evaluate("document.getElementById('trend-plot').layout.xaxis.range"))
+    assert r0 <= start and stop <= r1, (r0, r1, start, stop)
+    assert (r1 - r0).total_seconds() < N / 2, "the zoom shows the episode, not the record"
     shot(page.locator("#trends"), "episode-on-trend")
 
 
