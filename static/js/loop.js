@@ -66,14 +66,15 @@ function renderSummary(r) {
   const period = get(r, "oscillation.period");
   const swing = get(r, "oscillation.swing_period");
   // A swing too slow for the record to confirm is shown as such, never as a period.
-  const periodText = period == null && swing != null ? `~${fmt(swing, 0)} (slow swing, unconfirmed)` : fmt(period, 1);
+  // in the unit read at a glance (45 s, 12.5 min, 3.2 h), as the trend and the episodes
+  const periodText = period == null && swing != null ? `~${P.duration(swing)} (slow swing, unconfirmed)` : P.duration(period);
   document.getElementById("facts").replaceChildren(
     figBox("verdict", word(r.verdict)),
     figBox("cause", word(r.cause)),
     figBox("P(stiction)", Number.isFinite(r.probability) ? fmt(r.probability, 2) : "–"),
     figBox(`S (${sUnit(q)})`, fmt(q.S, 2), q.S == null ? "" : S_FROM[q.S_source]),
     figBox(`J (${sUnit(q)})`, fmt(q.J, 2), q.J == null ? "" : J_FROM[q.J_source]),
-    figBox("period (s)", period == null && swing == null ? "none" : periodText, period == null && swing == null ? "(no regular oscillation)" : ""),
+    figBox("period", period == null && swing == null ? "none" : periodText, period == null && swing == null ? "(no regular oscillation)" : ""),
     figBox("samples × ts", `${r.n ?? "–"} × ${fmt(r.ts, 2)} s`),
   );
   // why the verdict is what it is, in the engine's words (e.g. what an inconclusive loop needs)

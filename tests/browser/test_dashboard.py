@@ -20,6 +20,8 @@ import urllib.request
 import numpy as np
 import pytest
 
+from app.schemas import duration
+
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(900)]
 
 STICKY = "VALVE_STICKY"
@@ -554,7 +556,8 @@ def test_a_slow_swing_is_shown_as_unconfirmed_not_as_a_period(server, page, shot
     page.goto(f"{server.url}/loops/LIC_SLOW")
     page.wait_for_selector("#facts .fact")
     facts = page.inner_text("#facts")
-    assert f"~{swing:.0f} (slow swing, unconfirmed)" in facts, facts
+    # in readable units (600 s -> "10.0 min"), as app.schemas.duration writes durations
+    assert f"~{duration(swing)} (slow swing, unconfirmed)" in facts, facts
     # the page says why the loop is undecided and what it needs
     assert page.inner_text("#verdict-reason") == f"Why: {report['reason']}"
     shot(page.locator("#summary"), "slow-swing")
