@@ -114,6 +114,8 @@ def analyse_loop(loop: Any, tuning: dict | None = None) -> dict:
             controller = controller_from_tuning(loop, tuning["Kc"], tuning["Ti"], action=tuning["action"])
         # stored for the dashboard
         report = _clean(report_from_diagnosis(diagnose(loop, controller=controller), plots=True))
+        # the loop's own clock (the engine counts samples), before the text is encoded
+        report = with_plant_time(report, float(loop.t0), float(loop.t0 + loop.ts * (loop.n - 1)))
         # encoded here, on the worker, so that the server (one process for all workers)
         # only stores the text: about a third of its CPU per loop-day otherwise
         text = json.dumps(report, allow_nan=False, separators=(",", ":"))
@@ -664,8 +666,10 @@ class JobRunner:
                 self.store.requeue_item(item["id"])
                 return
             out = {"report": None, "error": f"{type(e).__name__}: {e} (after {tries} attempts)", "elapsed_s": 0.0}
-        if isinstance(out.get("report"), dict):  # the engine counts samples; the loop's clock is the app's
-            out["report"] = with_plant_time(out["report"], item["t_start"], item["t_end"])
+        if isinstance(out.get("report"), dict) and "time" not in out["report"]:
+            # an analyse hook other than analyse_loop: the loop's clock added here, the text re-encoded
+            out = {**out, "report": with_plant_time(out["report"], item["t_start"], item["t_end"]),
+                   "report_json": None}
         if item.get("note") and isinstance(out.get("report"), dict):
             dq = out["report"].setdefault("data_quality", {})
             if isinstance(dq, dict):
