@@ -32,6 +32,7 @@ import numpy as np
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench.bench_load import wait_jobs  # noqa: E402 - the one job poller of the service benches
 from bench.numpy_floor import floor_seconds  # noqa: E402
 from tests.serverproc import Server  # noqa: E402 - the one launcher of real server processes
 
@@ -75,23 +76,14 @@ def feed(url: str, token: str, files: list[pathlib.Path], batch: int, timeout_s:
                 raise SystemExit(f"upload of batch {i // batch} answered {r.status_code}: {r.text[:500]}")
             jobs.append(r.json()["job_id"])
         t_uploaded = time.perf_counter() - t0
-        pending = list(jobs)
-        states: dict[str, str] = {}
-        while pending and time.perf_counter() - t0 < timeout_s:
-            for j in list(pending):
-                s = c.get(f"/api/v1/jobs/{j}").json()["state"]
-                if s in ("done", "failed"):
-                    states[j] = s
-                    pending.remove(j)
-            if pending:
-                time.sleep(0.2)
+        _, states = wait_jobs(url, token, jobs, max(timeout_s - t_uploaded, 0.0))
         t_done = time.perf_counter() - t0
         rows = c.get("/api/v1/loops", params={"limit": 1000, "q": "FLEET"}).json()["loops"]
     verdicts: dict[str, int] = {}
     for r in rows:
         verdicts[str(r["verdict"])] = verdicts.get(str(r["verdict"]), 0) + 1
-    return {"uploaded_s": t_uploaded, "total_s": t_done, "pending": len(pending), "verdicts": verdicts,
-            "jobs": {s: list(states.values()).count(s) for s in set(states.values())}}
+    return {"uploaded_s": t_uploaded, "total_s": t_done, "pending": states.pop("timeout", 0), "verdicts": verdicts,
+            "jobs": states}
 
 
 def print_figures(label: str, out: dict, n_loops: int, samples: int, floor_s: float) -> float:
