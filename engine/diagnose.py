@@ -27,7 +27,7 @@ from engine.bicoherence import BicoherenceResult, bicoherence_test
 from engine.discriminators import Discrimination
 from engine.errors import EngineError, InputError
 from engine.evidence import DIRECT_TESTS, DiagnoseConfig, Evidence
-from engine.identify import HammersteinFit, identify_hammerstein
+from engine.identify import HammersteinFit, ValveFit, identify_hammerstein, identify_valve
 from engine.model_check import ModelCheck, check_model
 from engine.oscillation import OscillationResult, detect_oscillation
 from engine.probability import STICTION_MODEL, ProbabilityModel, stiction_probability
@@ -690,8 +690,11 @@ def _seed_quantification(loop: Loop, op: np.ndarray, pv: np.ndarray, e: np.ndarr
 
 
 def _initial_size(loop: Loop, op: np.ndarray, pv: np.ndarray, e: np.ndarray, mv: np.ndarray | None,
-                  t: _Tests, ev: list[Evidence], cfg: DiagnoseConfig, split: Split) -> tuple[float, str]:
-    """S from the ellipse/cluster (thesis 4.5) without the test part
+                  t: _Tests, ev: list[Evidence], cfg: DiagnoseConfig, split: Split,
+                  vf: ValveFit | None) -> tuple[float, str]:
+    """S from the valve model fitted to OP and the measured valve position
+    (``vf``, :func:`engine.identify.identify_valve`) where it fits, else from
+    the ellipse/cluster (thesis 4.5) without the test part
     (:func:`_seed_quantification`), else the median OP travel of the stuck
     phases (thesis 3.4.2) of the valve position's or PV's episodes in the
     fit part.
@@ -710,6 +713,10 @@ def _initial_size(loop: Loop, op: np.ndarray, pv: np.ndarray, e: np.ndarray, mv:
     S = float(quant_fit.S) if quant_fit is not None else float("nan")
     source = "ellipse_cluster" if np.isfinite(S) else ""
     fit = split.fit
+    if vf is not None and vf.usable:
+        # the measured valve position shows the band itself: no process
+        # lag narrows it, as it narrows the PV-OP ellipse
+        return float(vf.S), "valve_fit"
     if not np.isfinite(S) and mv is not None and t.ss_mv is not None and t.ss_mv.count:
         ss_mv = _run({}, "stickslip_mv_fit", find_stickslip, op[fit], mv[fit])
         if ss_mv is not None and ss_mv.count:
@@ -751,9 +758,11 @@ def _refine_size(loop: Loop, op: np.ndarray, pv: np.ndarray, S: float, S_source:
 
 def _size(loop: Loop, op: np.ndarray, pv: np.ndarray, e: np.ndarray, mv: np.ndarray | None, t: _Tests,
           ev: list[Evidence], cfg: DiagnoseConfig, split: Split,
-          failures: dict[str, str]) -> tuple[float, str, HammersteinFit | None]:
-    """S, where it comes from, and the identification that refined it (run
-    before the model check, whose baseline starts from the band it measured).
+          failures: dict[str, str]) -> tuple[float, str, HammersteinFit | None, ValveFit | None]:
+    """S, where it comes from, the identification that refined it (run
+    before the model check, whose baseline starts from the band it measured)
+    and the OP -> MV valve fit where MV is given (its band is kept: the
+    measured valve beats one fitted through the process).
 
     Everything that seeds the identification and the model check is measured
     without the test part (CONTRACT section 4; :func:`_initial_size`); the
@@ -762,23 +771,32 @@ def _size(loop: Loop, op: np.ndarray, pv: np.ndarray, e: np.ndarray, mv: np.ndar
     detection's, which reads the whole record: it is the verdict's part, not
     the model check's.
     """
-    S, S_source = _initial_size(loop, op, pv, e, mv, t, ev, cfg, split)
+    # the valve reading measures, it decides nothing: it runs wherever MV is given
+    vf = _run(failures, "valve_fit", identify_valve, op, mv, split=split) if mv is not None else None
+    S, S_source = _initial_size(loop, op, pv, e, mv, t, ev, cfg, split, vf)
     if t.maybe_sticky and np.isfinite(S) and S > 0 and not t.pv_frozen:
-        return _refine_size(loop, op, pv, S, S_source, cfg, split, failures)
-    return S, S_source, None
+        S_r, source_r, hf = _refine_size(loop, op, pv, S, S_source, cfg, split, failures)
+        if S_source != "valve_fit":
+            S, S_source = S_r, source_r
+        return S, S_source, hf, vf
+    return S, S_source, None, vf
 
 
 def _advice(loop: Loop, op: np.ndarray, pv: np.ndarray, sticky: bool, S: float, hf: HammersteinFit | None,
             mc: ModelCheck | None, pv_frozen: bool, cfg: DiagnoseConfig, split: Split,
-            failures: dict[str, str], controller: PI | None = None
+            failures: dict[str, str], controller: PI | None = None, vf: ValveFit | None = None
             ) -> tuple[float, str, CompensationAdvice | None]:
     """J, where it comes from and, for a sticky valve, the compensation advice. A
-    sticky valve's slip jump J comes from the identification; its process model
-    is also the one the advice simulates."""
-    J = float(mc.J) if mc is not None else float("nan")
+    sticky valve's slip jump J comes from the OP -> MV valve fit where MV is
+    given and the fit holds (``vf``), else from the identification; the
+    identification's process model is the one the advice simulates."""
+    J = float(mc.J) if mc is not None and mc.S > 0 else float("nan")
     source = "model_check" if np.isfinite(J) else ""
     if hf is not None and np.isfinite(hf.J):
         J, source = float(hf.J), "identification"  # the identification's jump, fitted with the S reported
+    measured = vf is not None and vf.usable
+    if vf is not None and vf.usable:
+        J, source = float(vf.J), "valve_fit"
     if not sticky:
         return J, source, None
     if hf is None and np.isfinite(S) and S > 0 and not pv_frozen:
@@ -786,7 +804,9 @@ def _advice(loop: Loop, op: np.ndarray, pv: np.ndarray, sticky: bool, S: float, 
         hf = _run(failures, "identification", identify_hammerstein, op, pv, loop.ts, S0=S, split=split)
     fit: ModelCheck | HammersteinFit | None = mc
     if hf is not None and np.isfinite(hf.J):
-        J, source, fit = float(hf.J), "identification", hf
+        fit = hf
+        if not measured:
+            J, source = float(hf.J), "identification"
     if not (cfg.compensation and np.isfinite(S) and S > 0):
         return J, source, None
     return J, source, _run(failures, "compensation", advise, loop, fit, controller, S=S,
@@ -931,10 +951,11 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None, *, controller: PI
     # the one split of the record (CONTRACT section 4): everything below that
     # fits or chooses a model gets it
     split = make_split(loop.n)
-    S, S_source, hf = _size(loop, op, pv, e, mv, t, ev, cfg, split, failures)
+    S, S_source, hf, vf = _size(loop, op, pv, e, mv, t, ev, cfg, split, failures)
     mc = (_run(failures, "model_check", check_model, loop, S if np.isfinite(S) else 0.0, split=split)
           if cfg.model_check and t.maybe_sticky and not t.pv_frozen else None)
-    if mc is not None and not np.isfinite(S) and np.isfinite(mc.S):
+    # a model check seeded with no band echoes S = 0, which measured nothing
+    if mc is not None and not np.isfinite(S) and np.isfinite(mc.S) and mc.S > 0:
         S, S_source = float(mc.S), "model_check"
     slip = evi.model_slip_evidence(mc, ctrl_phase=t.ctrl_phase, cfg=cfg) if mc is not None else None
     ev += [x for x in (slip, _valve_stuck(t, op, pv, cfg, warnings)) if x is not None]
@@ -944,7 +965,7 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None, *, controller: PI
     dec = decide(tuple(ev), cfg, state)
     margin = marginal(tuple(ev), cfg, state, rebuild=lambda c: _rebuilt(t, loop, quality, mc, op, pv, cfg, c))
     J, J_source, comp = _advice(loop, op, pv, dec.verdict == "stiction", S, hf, mc, t.pv_frozen, cfg, split, failures,
-                      controller)
+                                controller, vf)
     cause = STUCK_CAUSE if t.pv_frozen else _cause(dec.verdict, t.oscillating, mc, t.ctrl_phase, cfg)
     return LoopDiagnosis(loop=loop, verdict=dec.verdict, cause=cause,
                          reason=_with_failures(dec.reason, dec.verdict, failures), score=dec.score,

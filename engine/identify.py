@@ -13,6 +13,8 @@ Public
 ------
 identify_hammerstein -- S, J, FOPDT / small ARX process and dead time from OP and PV
 HammersteinFit       -- its result
+identify_valve       -- S and J from OP and the measured valve position MV (no process)
+ValveFit             -- its result
 
 The module also holds the compiled valve-path kernels the model check
 builds on (:func:`valve_burn_in`); the output-error fits of the linear part
@@ -66,7 +68,7 @@ from engine.simulate import DiscreteProcess
 from engine.split import Split
 from engine.valves import KERNEL_CHOUDHURY, KERNEL_KANO, KERNEL_TLBT
 
-__all__ = ["HammersteinFit", "IdentifyConfig", "identify_hammerstein"]
+__all__ = ["HammersteinFit", "IdentifyConfig", "ValveFit", "identify_hammerstein", "identify_valve"]
 
 #: Fewest finite samples for which an identification is attempted.
 MIN_IDENT_SAMPLES = 200
@@ -184,6 +186,17 @@ class IdentifyConfig:
         OP's swing for ``swing_share`` is between its 2nd and 98th percentile;
         the widened grid has ``n_S + 4`` points (the same spacing over a
         longer span) (0f05f75, issue 16, not tuned).
+
+    The OP -> MV reading (:func:`identify_valve`, issue 16 deliverable 4;
+    not tuned: chosen once, before any measurement):
+
+    valve_still : float
+        MV is still between two samples where it moves by at most this share
+        of its range (1e-6: a simulated or noise-free position holds exactly;
+        a noisy one reads nothing).
+    valve_min_reversals : int
+        S and J are reported from at least 2 reversals (a median of one is
+        a single stick that may be a start-up transient).
     """
 
     prior_band: tuple[float, float] = (0.7, 1.4)
@@ -216,6 +229,8 @@ class IdentifyConfig:
     op_range_percentiles: tuple[float, float] = (1.0, 99.0)
     swing_percentiles: tuple[float, float] = (2.0, 98.0)
     swing_points: int = 4
+    valve_still: float = 1e-6
+    valve_min_reversals: int = 2
 
     def __post_init__(self) -> None:
         for name, (lo, hi) in (("prior_band", self.prior_band), ("blind_band", self.blind_band)):
@@ -856,3 +871,125 @@ def _local_combos(a0, d0, a_pow, max_pole):
     if d0 > 1:
         combos.append((0, d0 - 1))
     return poles, combos
+
+
+# --------------------------------------------------------------------------- OP -> MV
+
+
+@dataclass(frozen=True)
+class ValveFit:
+    """Result of :func:`identify_valve`: the band and jump read off OP and the measured valve position.
+
+    Attributes
+    ----------
+    S, J : float
+        Band (dead band + stick band) and slip jump, OP units (% of span);
+        NaN where too few reversals were read.
+    reversals : int
+        Stuck phases ended by a slip against the valve's last direction (each
+        one reading of S and J).
+    usable : bool
+        At least ``IdentifyConfig.valve_min_reversals`` of them: the band may be reported.
+    """
+
+    S: float
+    J: float
+    reversals: int
+    usable: bool
+
+
+def identify_valve(op: np.ndarray, mv: np.ndarray, split: Split | None = None,
+                   config: IdentifyConfig | None = None) -> ValveFit:
+    """S and J of a sticky valve from OP and its measured position MV (no process model).
+
+    Parameters
+    ----------
+    op, mv : array_like
+        Controller output and valve position (% of span), same length; NaN =
+        gap (a stuck phase with a gap in MV is not read).
+    split : Split, optional
+        Given, its fit part is read, or fit + validation where the fit part
+        holds fewer than ``valve_min_reversals`` reversals; never the test
+        part (CONTRACT section 4).
+    config : IdentifyConfig, optional
+        ``valve_still`` and ``valve_min_reversals``.
+
+    Returns
+    -------
+    ValveFit
+
+    Notes
+    -----
+    The definitions of thesis 3.4 read directly: a stuck valve (MV constant)
+    that slips against its last direction of motion has seen OP travel the
+    band S from where it stuck (OP at its last moving sample), and jumps by
+    J plus OP's overshoot past the band. For each such reversal the travel
+    lies between OP's distance from the stick point one sample before the
+    slip and at the slip; S is the median of the midpoints, and J the median
+    of the slip's MV step less the travel beyond S. This holds for the
+    Choudhury et al. (2005), Kano et al. (2004) and He et al. (2007) valves
+    alike (for He's, S = fs + fd and J = fs - fd), whatever process follows,
+    and from any point of a record (the stick point is read, not assumed).
+    Stuck phases ended in the same direction (OP halting or reversing
+    briefly) measure J on Kano's and He's valves and S on Choudhury's, so
+    they are not read. An MV whose every sample moves (a noisy position
+    transmitter) shows no stuck phase: then nothing is read.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from engine.valves import Kano
+    >>> t = np.arange(3000)
+    >>> op = 50 + 8 * np.sin(2 * np.pi * t / 200)
+    >>> fit = identify_valve(op, Kano(S=4.0, J=1.5).response(op))
+    >>> round(fit.S, 1), round(fit.J, 1), fit.usable
+    (4.0, 1.5, True)
+    """
+    cfg = config or IdentifyConfig()
+    op = np.asarray(op, dtype=float)
+    mv = np.asarray(mv, dtype=float)
+    if op.ndim != 1 or mv.shape != op.shape:
+        raise InputError(f"op and mv must be 1-D of equal length, got shapes {op.shape} and {mv.shape}")
+    if split is not None and split.n != op.size:
+        raise InputError(f"the split is over {split.n} samples, op and mv have {op.size}")
+    if split is None:
+        return _read_valve(op, mv, cfg)
+    fit = _read_valve(op[split.fit], mv[split.fit], cfg)
+    if fit.usable:
+        return fit
+    # a slow loop's fit part may hold a single reversal: then fit + validation
+    # (never the test part), as the seed quantification does
+    return _read_valve(op[split.train], mv[split.train], cfg)
+
+
+def _read_valve(op: np.ndarray, mv: np.ndarray, cfg: IdentifyConfig) -> ValveFit:
+    """:func:`identify_valve` on one span of the record."""
+    u = fill_gaps(op)
+    m = mv
+    if u.size < 3 or not np.isfinite(u).all() or np.isfinite(m).sum() < 3:
+        raise InsufficientData(f"a valve reading needs OP and MV: {int(np.isfinite(m).sum())} finite MV samples "
+                               f"of {u.size}")
+    span = float(np.nanmax(m) - np.nanmin(m))
+    dm = np.diff(m)
+    # a sample moved where MV changed since the last one (NaN: unknown, so
+    # neither a move nor a stuck sample: the phases around it are dropped)
+    moved = np.abs(dm) > cfg.valve_still * max(span, 1e-300)
+    t_mv = np.nonzero(moved)[0] + 1
+    known = np.isfinite(dm)
+    if t_mv.size < 2:
+        return ValveFit(float("nan"), float("nan"), 0, False)
+    ta, tb = t_mv[:-1], t_mv[1:]
+    # stuck between two moves, no gap inside
+    gap_free = np.cumsum(~known)
+    stuck = (tb - ta >= 2) & (gap_free[tb - 1] == gap_free[ta - 1])
+    d_a, d_b = np.sign(dm[ta - 1]), np.sign(dm[tb - 1])
+    rev = stuck & (d_a * d_b < 0)
+    ta, tb = ta[rev], tb[rev]
+    k = int(ta.size)
+    if k < cfg.valve_min_reversals:
+        return ValveFit(float("nan"), float("nan"), k, False)
+    hi = np.abs(u[tb] - u[ta])
+    lo = np.abs(u[tb - 1] - u[ta])
+    S = float(np.median(0.5 * (lo + hi)))
+    J = float(np.median(np.maximum(np.abs(dm[tb - 1]) - (hi - S), 0.0)))
+    return ValveFit(S=S, J=J, reversals=k, usable=True)
