@@ -184,8 +184,8 @@ def _diagnosed(d) -> dict:
 #: loops diagnose sends through the seed quantification, the identification and the
 #: model check: sticky valves with and without a slip on three processes, a sticky
 #: valve under a load; and a sticky valve under setpoint steps without a regular
-#: cycle, whose S comes from the stuck-then-slip episodes (of PV; with the valve
-#: position given, of MV)
+#: cycle, whose S comes from the stuck-then-slip episodes of PV, or, with the valve
+#: position given, from MV's reversals (engine.identify.identify_valve)
 STEPS = dict(process="thesis", tuning=1, S=3.0, sp_range=(-5, 5), every=500, seed=5)
 DIAGNOSED = ([(c, k, False) for c, k in (HIDDEN[i] for i in (0, 1, 3, 4))]
              + [("stickslip", STEPS, False), ("stickslip_mv", STEPS, True)])
@@ -222,6 +222,7 @@ def test_diagnose_fits_nothing_on_the_test_part(case):
         else:
             assert fa[k] == fb[k], k
     # the path the case is for was taken
-    expected = {"stickslip": ("stickslip",), "stickslip_mv": ("stickslip_mv",)}
+    # (with the valve position given, S is read off OP and MV at its reversals)
+    expected = {"stickslip": ("stickslip",), "stickslip_mv": ("valve_fit",)}
     assert np.isfinite(a.S) and a.S_source in expected.get(cause, ("ellipse_cluster", "identification"))
     assert a.model_check.baseline.nrmse != b.model_check.baseline.nrmse
