@@ -69,6 +69,9 @@ class Row:
     top: tuple = ()            # (cause, gain) of the model check's top finding
     n_findings: int = 0
     probability: float | None = None
+    S_source: str = ""         # where the report's S and J come from (LoopDiagnosis.S_source, J_source)
+    J_source: str = ""
+    mv: str = ""               # "with MV" | "no MV": whether the valve position was given
     seconds: float = 0.0
     error: str = ""
     extra: dict = field(default_factory=dict)
@@ -86,6 +89,8 @@ def _run(loop, row: Row) -> Row:
     row.seconds = time.perf_counter() - t0
     row.verdict, row.cause = d.verdict, d.cause
     row.S, row.J = float(d.S), float(d.J)
+    row.S_source, row.J_source = d.S_source or "none", d.J_source or "none"
+    row.mv = "with MV" if loop.mv is not None else "no MV"
     mc = d.model_check
     if mc is not None and mc.findings:
         row.top = (mc.findings[0].cause, float(mc.findings[0].gain))
@@ -263,7 +268,9 @@ def print_quantification(test: list[Row], dev: list[Row]) -> None:
     print("\n== quantification: S within 15 % of the truth; J within 40 % (loops with J >= 1)")
     print(f"{'by':9s} {'group':14s} {'test S':>26s} {'test J':>26s}   {'development S':>26s} "
           f"{'development J':>26s}")
-    for key in ("valve", "process"):
+    # what explains an error: the valve model, the process, whether MV was
+    # given, and which estimate the report's S and J are
+    for key in ("valve", "process", "mv", "S_source", "J_source"):
         vals = sorted({getattr(r, key) for r in test + dev if r.label == "sticky"})
         for v in vals + ["all"]:
             ts, tj = _quant([r for r in test if v == "all" or getattr(r, key) == v])
