@@ -312,7 +312,7 @@ class Quantification(_Open):
     S_cluster: float | None = None
     S: float | None = Field(None, description="the stiction band, in OP's units (% of span unless the loop says)")
     J: float | None = Field(None, description="the slip jump; null where it cannot be identified")
-    S_source: str | None = Field(None, description="which estimate S is (ellipse, cluster, Hammerstein fit, valve_fit: read off OP and MV, ...)")
+    S_source: str | None = Field(None, description="which estimate S is (ellipse, cluster, Hammerstein fit, mv_reversals: OP travel at MV's reversals, ...)")
 
 
 class BacklashInverse(_Open):

@@ -27,7 +27,7 @@ from engine.bicoherence import BicoherenceResult, bicoherence_test
 from engine.discriminators import Discrimination
 from engine.errors import EngineError, InputError
 from engine.evidence import DIRECT_TESTS, DiagnoseConfig, Evidence
-from engine.identify import HammersteinFit, ValveFit, identify_hammerstein, identify_valve
+from engine.identify import HammersteinFit, ValveReading, identify_hammerstein, identify_valve
 from engine.model_check import ModelCheck, check_model
 from engine.oscillation import OscillationResult, detect_oscillation
 from engine.probability import STICTION_MODEL, ProbabilityModel, stiction_probability
@@ -691,7 +691,7 @@ def _seed_quantification(loop: Loop, op: np.ndarray, pv: np.ndarray, e: np.ndarr
 
 def _initial_size(loop: Loop, op: np.ndarray, pv: np.ndarray, e: np.ndarray, mv: np.ndarray | None,
                   t: _Tests, ev: list[Evidence], cfg: DiagnoseConfig, split: Split,
-                  vf: ValveFit | None) -> tuple[float, str]:
+                  vf: ValveReading | None) -> tuple[float, str]:
     """S from the valve model fitted to OP and the measured valve position
     (``vf``, :func:`engine.identify.identify_valve`) where it fits, else from
     the ellipse/cluster (thesis 4.5) without the test part
@@ -715,8 +715,9 @@ def _initial_size(loop: Loop, op: np.ndarray, pv: np.ndarray, e: np.ndarray, mv:
     fit = split.fit
     if vf is not None and vf.usable:
         # the measured valve position shows the band itself: no process
-        # lag narrows it, as it narrows the PV-OP ellipse
-        return float(vf.S), "valve_fit"
+        # lag narrows it, as it narrows the PV-OP ellipse (median -47 % on
+        # development loops, bench/dev_quant.py)
+        return float(vf.S), "mv_reversals"
     if not np.isfinite(S) and mv is not None and t.ss_mv is not None and t.ss_mv.count:
         ss_mv = _run({}, "stickslip_mv_fit", find_stickslip, op[fit], mv[fit])
         if ss_mv is not None and ss_mv.count:
@@ -758,11 +759,12 @@ def _refine_size(loop: Loop, op: np.ndarray, pv: np.ndarray, S: float, S_source:
 
 def _size(loop: Loop, op: np.ndarray, pv: np.ndarray, e: np.ndarray, mv: np.ndarray | None, t: _Tests,
           ev: list[Evidence], cfg: DiagnoseConfig, split: Split,
-          failures: dict[str, str]) -> tuple[float, str, HammersteinFit | None, ValveFit | None]:
+          failures: dict[str, str]) -> tuple[float, str, HammersteinFit | None, ValveReading | None]:
     """S, where it comes from, the identification that refined it (run
     before the model check, whose baseline starts from the band it measured)
-    and the OP -> MV valve fit where MV is given (its band is kept: the
-    measured valve beats one fitted through the process).
+    and, where MV is given, the valve reading (OP travel at MV's reversals,
+    :func:`engine.identify.identify_valve`): its band is kept, as the
+    measured valve beats one fitted through the process.
 
     Everything that seeds the identification and the model check is measured
     without the test part (CONTRACT section 4; :func:`_initial_size`); the
@@ -772,11 +774,11 @@ def _size(loop: Loop, op: np.ndarray, pv: np.ndarray, e: np.ndarray, mv: np.ndar
     the model check's.
     """
     # the valve reading measures, it decides nothing: it runs wherever MV is given
-    vf = _run(failures, "valve_fit", identify_valve, op, mv, split=split) if mv is not None else None
+    vf = _run(failures, "mv_reversals", identify_valve, op, mv, split=split) if mv is not None else None
     S, S_source = _initial_size(loop, op, pv, e, mv, t, ev, cfg, split, vf)
     if t.maybe_sticky and np.isfinite(S) and S > 0 and not t.pv_frozen:
         S_r, source_r, hf = _refine_size(loop, op, pv, S, S_source, cfg, split, failures)
-        if S_source != "valve_fit":
+        if S_source != "mv_reversals":
             S, S_source = S_r, source_r
         return S, S_source, hf, vf
     return S, S_source, None, vf
@@ -784,19 +786,20 @@ def _size(loop: Loop, op: np.ndarray, pv: np.ndarray, e: np.ndarray, mv: np.ndar
 
 def _advice(loop: Loop, op: np.ndarray, pv: np.ndarray, sticky: bool, S: float, hf: HammersteinFit | None,
             mc: ModelCheck | None, pv_frozen: bool, cfg: DiagnoseConfig, split: Split,
-            failures: dict[str, str], controller: PI | None = None, vf: ValveFit | None = None
+            failures: dict[str, str], controller: PI | None = None, vf: ValveReading | None = None
             ) -> tuple[float, str, CompensationAdvice | None]:
     """J, where it comes from and, for a sticky valve, the compensation advice. A
-    sticky valve's slip jump J comes from the OP -> MV valve fit where MV is
-    given and the fit holds (``vf``), else from the identification; the
-    identification's process model is the one the advice simulates."""
+    sticky valve's slip jump J comes from the valve reading (MV's step at its
+    reversals, ``vf``) where MV is given and it read enough of them, else
+    from the identification; the identification's process model is the one
+    the advice simulates."""
     J = float(mc.J) if mc is not None and mc.S > 0 else float("nan")
     source = "model_check" if np.isfinite(J) else ""
     if hf is not None and np.isfinite(hf.J):
         J, source = float(hf.J), "identification"  # the identification's jump, fitted with the S reported
     measured = vf is not None and vf.usable
     if vf is not None and vf.usable:
-        J, source = float(vf.J), "valve_fit"
+        J, source = float(vf.J), "mv_reversals"
     if not sticky:
         return J, source, None
     if hf is None and np.isfinite(S) and S > 0 and not pv_frozen:

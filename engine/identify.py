@@ -14,7 +14,7 @@ Public
 identify_hammerstein -- S, J, FOPDT / small ARX process and dead time from OP and PV
 HammersteinFit       -- its result
 identify_valve       -- S and J from OP and the measured valve position MV (no process)
-ValveFit             -- its result
+ValveReading         -- its result
 
 The module also holds the compiled valve-path kernels the model check
 builds on (:func:`valve_burn_in`); the output-error fits of the linear part
@@ -68,7 +68,7 @@ from engine.simulate import DiscreteProcess
 from engine.split import Split
 from engine.valves import KERNEL_CHOUDHURY, KERNEL_KANO, KERNEL_TLBT
 
-__all__ = ["HammersteinFit", "IdentifyConfig", "ValveFit", "identify_hammerstein", "identify_valve"]
+__all__ = ["HammersteinFit", "IdentifyConfig", "ValveReading", "identify_hammerstein", "identify_valve"]
 
 #: Fewest finite samples for which an identification is attempted.
 MIN_IDENT_SAMPLES = 200
@@ -877,7 +877,7 @@ def _local_combos(a0, d0, a_pow, max_pole):
 
 
 @dataclass(frozen=True)
-class ValveFit:
+class ValveReading:
     """Result of :func:`identify_valve`: the band and jump read off OP and the measured valve position.
 
     Attributes
@@ -899,7 +899,7 @@ class ValveFit:
 
 
 def identify_valve(op: np.ndarray, mv: np.ndarray, split: Split | None = None,
-                   config: IdentifyConfig | None = None) -> ValveFit:
+                   config: IdentifyConfig | None = None) -> ValveReading:
     """S and J of a sticky valve from OP and its measured position MV (no process model).
 
     Parameters
@@ -916,7 +916,7 @@ def identify_valve(op: np.ndarray, mv: np.ndarray, split: Split | None = None,
 
     Returns
     -------
-    ValveFit
+    ValveReading
 
     Notes
     -----
@@ -962,7 +962,7 @@ def identify_valve(op: np.ndarray, mv: np.ndarray, split: Split | None = None,
     return _read_valve(op[split.train], mv[split.train], cfg)
 
 
-def _read_valve(op: np.ndarray, mv: np.ndarray, cfg: IdentifyConfig) -> ValveFit:
+def _read_valve(op: np.ndarray, mv: np.ndarray, cfg: IdentifyConfig) -> ValveReading:
     """:func:`identify_valve` on one span of the record."""
     u = fill_gaps(op)
     m = mv
@@ -977,7 +977,7 @@ def _read_valve(op: np.ndarray, mv: np.ndarray, cfg: IdentifyConfig) -> ValveFit
     t_mv = np.nonzero(moved)[0] + 1
     known = np.isfinite(dm)
     if t_mv.size < 2:
-        return ValveFit(float("nan"), float("nan"), 0, False)
+        return ValveReading(float("nan"), float("nan"), 0, False)
     ta, tb = t_mv[:-1], t_mv[1:]
     # stuck between two moves, no gap inside
     gap_free = np.cumsum(~known)
@@ -987,9 +987,9 @@ def _read_valve(op: np.ndarray, mv: np.ndarray, cfg: IdentifyConfig) -> ValveFit
     ta, tb = ta[rev], tb[rev]
     k = int(ta.size)
     if k < cfg.valve_min_reversals:
-        return ValveFit(float("nan"), float("nan"), k, False)
+        return ValveReading(float("nan"), float("nan"), k, False)
     hi = np.abs(u[tb] - u[ta])
     lo = np.abs(u[tb - 1] - u[ta])
     S = float(np.median(0.5 * (lo + hi)))
     J = float(np.median(np.maximum(np.abs(dm[tb - 1]) - (hi - S), 0.0)))
-    return ValveFit(S=S, J=J, reversals=k, usable=True)
+    return ValveReading(S=S, J=J, reversals=k, usable=True)

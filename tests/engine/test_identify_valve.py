@@ -124,5 +124,5 @@ def test_diagnose_reports_the_valve_reading_where_mv_is_given(kind):
     S, J = 5.0, 3.0
     loop = _loop(kind, S, J, "second_order", seed=3)
     d = diagnose(loop, DiagnoseConfig(compensation=False))
-    assert d.S_source == "valve_fit" and d.J_source == "valve_fit", (d.S_source, d.J_source)
+    assert d.S_source == "mv_reversals" and d.J_source == "mv_reversals", (d.S_source, d.J_source)
     assert abs(d.S - S) <= 0.05 * S and abs(d.J - J) <= 0.2 * J, (d.S, d.J)
