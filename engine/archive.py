@@ -74,7 +74,17 @@ class ArchiveConfig:
         (or swinging-door) archive (0.3: a raw noisy record has none, a
         compressed one most of its samples).
     min_jumps : int
-        A dead-band archive needs at least this many stored jumps (5).
+        A dead-band archive needs at least this many stored jumps (5); a
+        lattice is tested from as many nonzero steps (a PV that jumps between
+        a few coarse levels only a handful of times is a lattice whatever span
+        of the record is read: the model check reads its fit part, data
+        quality the whole record).
+    coarse_levels, coarse_step_sigma : int, float
+        A lattice is coarse (``ArchiveFlags.coarse``: the quality warning
+        ``pv_quantized`` and the model check's quantization finding) with
+        fewer levels than 20 or a step above 0.25 of the series' standard
+        deviation (moved from engine.quality's QualityConfig with their values:
+        one criterion for both readers).
     """
 
     min_samples: int = 50
@@ -87,6 +97,8 @@ class ArchiveConfig:
     line_tol: float = 1e-6
     kind_share: float = 0.3
     min_jumps: int = 5
+    coarse_levels: int = 20
+    coarse_step_sigma: float = 0.25
 
     def __post_init__(self) -> None:
         if self.min_samples < 3:
@@ -120,6 +132,9 @@ class ArchiveFlags:
         Share of samples equal to the previous one (within ``hold_tol``).
     line_share : float
         Share of samples on a straight line with their neighbours (within ``line_tol``).
+    coarse : bool
+        A lattice of few levels or a step large against the series' spread
+        (``ArchiveConfig.coarse_levels``, ``coarse_step_sigma``).
     """
 
     step: float
@@ -130,6 +145,7 @@ class ArchiveFlags:
     share: float
     hold_share: float
     line_share: float
+    coarse: bool = False
 
     @property
     def quantized(self) -> bool:
@@ -145,7 +161,7 @@ class ArchiveFlags:
 def _lattice(x: np.ndarray, scale: float, cfg: ArchiveConfig) -> tuple[float, float, int] | None:
     nz = np.abs(np.diff(x))
     nz = nz[nz > 1e-9 * scale]
-    if nz.size < 10:
+    if nz.size < cfg.min_jumps:
         return None
     q0 = float(np.percentile(nz, cfg.step_quantile))
     if q0 <= 1e-6 * scale:
@@ -213,7 +229,8 @@ def detect_archive(x: np.ndarray, config: ArchiveConfig | None = None) -> Archiv
     lin = float(np.mean(np.abs(d2) <= cfg.line_tol * scale))
     lat = _lattice(x, scale, cfg)
     if lat is not None:
-        return ArchiveFlags(lat[0], lat[1], lat[2], "none", nan, 0.0, held, lin)
+        coarse = lat[2] < cfg.coarse_levels or lat[0] > cfg.coarse_step_sigma * float(np.std(x))
+        return ArchiveFlags(lat[0], lat[1], lat[2], "none", nan, 0.0, held, lin, coarse)
     if held > cfg.kind_share:
         jumps = np.abs(d1[np.abs(d1) > cfg.hold_tol * scale])
         if jumps.size < cfg.min_jumps:

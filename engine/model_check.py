@@ -243,6 +243,39 @@ class ModelCheckConfig:
         The effective sample count of the information criterion: residuals of
         fewer than 20 samples are taken as independent; the Bartlett window
         has min(n // 5, 200) lags; the count is at least 10 (1da1a91).
+    min_dm_z : float
+        An extension is kept only where its validation-part improvement is
+        significant: the Diebold-Mariano statistic of the squared-error
+        differences (mean over its standard error with the effective sample
+        count above) is at least this (2.0: one-sided ~2 %). The search tries
+        seven extensions on every loop; on a loop the model does not explain
+        the validation error swings with any refit, and a gain of 0.2 there
+        is noise (issue 16: 6 of 18 development controls got a finding).
+    band_factors : tuple of float
+        The prior S re-tuned at J = 0 at these multiples ((0.7 .. 1.4):
+        quantification's band is a prior, 10-30 % off on a Kano or He valve):
+        the best of these J = 0 models is the reference every extension of
+        the baseline must beat. A better band is no cause; without it the
+        slip jump's own band re-tuning (``slip_band_factors``) was credited to
+        J on controls (development: J 0.1-0.2 with S moved 4-8 %).
+    band_fine : (float, int)
+        Then ``S_best (1 + step i)``, i = -n..n, with (0.02, 2): +-4 %, the
+        grid's gaps (tests/engine/test_model_check.py's clean loops with the
+        band given 8-15 % off: a J of 0.1-0.2 with the band re-tuned at it
+        beat the grid's nearest band on 5 of 24).
+    quant_sigma_grid : tuple of float
+        The quantization extension reads the simulated PV through the lattice
+        as the expected reading of a model that errs by sigma, sigma on this
+        grid in lattice steps ((0 .. 0.75): 0 the plain rounding; past a step
+        the staircase is smoothed away), chosen on the fit part.
+    evidenced_min_gain : float
+        Smallest validation gain of a quantization (coarse lattice) or
+        compression finding that the archive detector shows
+        (:func:`_evidenced`): its flag stands for ``min_gain``'s noise margin,
+        the DM significance and BIC, and the gain only has to say the read-back
+        matters (0.05; development, class h seeds 300000-300159: the four
+        compressions named gain 0.09-0.57 on validation, the three dropped
+        0.00-0.05 and under 0.05 on the test part).
     """
 
     fit_fraction: float = 0.7
@@ -296,6 +329,11 @@ class ModelCheckConfig:
     n_eff_lag_divisor: int = 5
     n_eff_max_lags: int = 200
     n_eff_floor: float = 10.0
+    min_dm_z: float = 2.0
+    band_factors: tuple[float, ...] = (0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 1.05, 1.1, 1.25, 1.4, 1.7, 2.0)
+    band_fine: tuple[float, int] = (0.02, 2)
+    quant_sigma_grid: tuple[float, ...] = (0.0, 0.1, 0.2, 0.3, 0.5, 0.75)
+    evidenced_min_gain: float = 0.05
 
     def __post_init__(self) -> None:
         if not 0.3 <= self.fit_fraction <= 0.9:
@@ -444,8 +482,27 @@ def _readback(x: np.ndarray, pts: np.ndarray, kind: str) -> np.ndarray:
     return np.interp(np.arange(x.size, dtype=float), idx.astype(float), x[idx])
 
 
-def _quantize(x: np.ndarray, q: float, offset: float) -> np.ndarray:
-    return offset + q * np.round((x - offset) / q)
+def _quantize(x: np.ndarray, q: float, offset: float, sigma: float = 0.0) -> np.ndarray:
+    """x read through the lattice ``offset + q k``: the expected reading where the model errs by sigma.
+
+    ``E[Q(x + e)]``, ``e ~ N(0, sigma^2)``: ``offset + q sum_k k (Phi((k + 1/2 - z) / s) -
+    Phi((k - 1/2 - z) / s))`` with ``z = (x - offset) / q``, ``s = sigma / q``. At
+    sigma = 0 the rounding itself; a model that misses the PV by more than a
+    step predicts the reading best by a smoothed staircase (the hard rounding
+    then adds the lattice's error to the model's own).
+    """
+    z = (x - offset) / q
+    if sigma <= 0:
+        return offset + q * np.round(z)
+    from scipy.special import ndtr
+    s = sigma / q
+    k0 = np.round(z)
+    T = int(np.ceil(4 * s)) + 1
+    # round(z) = k0 + (number of half-integers k0 + j - 1/2 below z, j >= 1) - (those above, j <= 0)
+    j = np.arange(1, T + 1, dtype=float)[:, None]
+    up = ndtr((z - k0 - j + 0.5) / s).sum(axis=0)
+    down = ndtr((k0 - j + 0.5 - z) / s).sum(axis=0)
+    return offset + q * (k0 + up - down)
 
 
 # --------------------------------------------------------------------------- the model
@@ -461,7 +518,7 @@ class _Spec:
     beta: float = 0.0                    # installed characteristic shape (0: linear)
     integrating: bool = False
     f_dist: float | None = None          # cycles per analysed sample
-    quant: tuple[float, float] | None = None     # (resolution, lattice offset)
+    quant: tuple[float, float, float] | None = None     # (resolution, lattice offset, model error)
     comp: tuple[str, float] | None = None        # ("swinging_door" | "deadband", E)
     a: float = 0.5
     d: int = 1
@@ -946,7 +1003,13 @@ def _ext_quantization(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _F
     q, off, levels = arc.step, arc.offset, arc.levels
     ev = (f"PV takes only {levels} levels spaced {_fmt(q)} "
           f"({_fmt(q / (np.nanstd(data.pv[: data.n_fit]) or 1))} of its std)")
-    return ev, _fit(replace(cur.spec, quant=(q, off)), data, search="fixed")
+    # the linear part does not depend on the read-back: the model's error is
+    # chosen on the fit part from the current simulation
+    _, lo = _valve_and_burn_in(cur.spec, data)
+    y, x = data.pv[lo: data.n_fit], cur.sim[lo: data.n_fit]
+    rss = [float(np.nansum((y - _quantize(x, q, off, f * q)) ** 2)) for f in ctx.cfg.quant_sigma_grid]
+    sigma = ctx.cfg.quant_sigma_grid[int(np.argmin(rss))] * q
+    return ev, _fit(replace(cur.spec, quant=(q, off, sigma)), data, search="fixed")
 
 
 def _ext_compression(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] | None:
@@ -1061,17 +1124,79 @@ def _n_eff(r: np.ndarray, cfg: ModelCheckConfig) -> float:
     return float(np.clip(n / max(tau, 1.0), cfg.n_eff_floor, n))
 
 
-def _keep(before: _Fitted, after: _Fitted, cause: str, data: _Data) -> bool:
-    """The gate and the information criterion, on the validation part only."""
+def _dm_z(before: _Fitted, after: _Fitted, data: _Data) -> float:
+    """Diebold-Mariano statistic of ``after``'s improvement on the validation part.
+
+    ``mean(d) / sqrt(var(d) / n_eff(d))`` with ``d = r_before^2 - r_after^2``
+    (Diebold & Mariano 1995, J. Business & Economic Statistics 13, 253-263):
+    both models are out of sample there, so the paired loss differential tests
+    whether the improvement is more than the validation part's own noise;
+    its autocorrelation is counted by :func:`_n_eff` (Bartlett window).
+    """
+    d = data.split.validation_of((data.pv - before.sim) ** 2 - (data.pv - after.sim) ** 2)
+    d = d[np.isfinite(d)]
+    sd = float(np.std(d)) if d.size > 1 else 0.0
+    if sd <= 0:
+        return 0.0
+    return float(np.mean(d) / (sd / np.sqrt(_n_eff(d, data.cfg))))
+
+
+def _evidenced(cause: str, arc: ArchiveFlags) -> bool:
+    """The archive detector (engine.archive) itself shows the cause: a coarse lattice or a compressed archive.
+
+    A lattice the values sit on exactly, or samples held or on straight lines
+    between stored points, is a fact of the stored series that no refit and
+    no noise produces; the data-quality warnings read the same flags
+    (``pv_quantized``, ``compressed``). Such a cause is named on the
+    detector's evidence where the read-back model fits the validation part
+    better by ``evidenced_min_gain``: the quantized or read-back simulation gains little where
+    the rest of the model misses more than a lattice step (development: 0 of
+    22 quantized loops named with the gate of the other causes).
+    """
+    return (cause == "quantization" and arc.coarse) or (cause == "historian_compression" and arc.compressed)
+
+
+def _keep(before: _Fitted, after: _Fitted, cause: str, data: _Data, *, evidenced: bool = False) -> bool:
+    """The gate, the significance and the information criterion, on the validation part only.
+
+    ``evidenced`` (:func:`_evidenced`): the detector's flag stands for the gate,
+    the significance and the criterion; the validation gain must be positive.
+    """
     b, a = before.nrmse_val, after.nrmse_val
     if not (np.isfinite(a) and np.isfinite(b)) or b <= 0:
         return False
     gain = 1 - a / b
+    if evidenced:
+        return gain >= data.cfg.evidenced_min_gain
     if gain < data.cfg.min_gain:
         return False
     n_eff = _n_eff(data.split.validation_of(data.pv - before.sim), data.cfg)
     dbic = n_eff * 2 * np.log(a / b) + _EXTRA_PARAMS[cause] * np.log(n_eff)
-    return bool(dbic < 0)
+    return bool(dbic < 0) and _dm_z(before, after, data) >= data.cfg.min_dm_z
+
+
+def _band_reference(cur: _Fitted, data: _Data, cfg: ModelCheckConfig) -> _Fitted:
+    """The J = 0 model with the prior band re-tuned (``band_factors``): what an extension must beat.
+
+    The band is quantification's estimate, a prior; a model that fits better
+    only because its band moved names no cause (the slip jump re-tunes the band
+    around its J, the drift moves it over the record). Candidates are compared
+    on the fit part (linear part fixed), the best refitted in full; the baseline
+    itself where no band does better on the fit part.
+    """
+    if cur.spec.S <= 0 or cur.spec.J or cur.spec.dS:
+        return cur
+    S = cur.spec.S
+    alt = _best_of([replace(cur.spec, S=float(S * f)) for f in cfg.band_factors], data)
+    if alt is None or alt.rss_fit >= _fit(cur.spec, data, search="fixed", held=False).rss_fit:
+        return cur
+    # the fit is very sensitive to the band (8 % too wide: NRMSE 0.02 -> 0.13 on a
+    # clean thesis loop): refine between the grid's points
+    step, k = cfg.band_fine
+    fine = [alt.spec.S * (1 + step * i) for i in range(-k, k + 1) if i]
+    alt = _best_of([alt.spec] + [replace(cur.spec, S=float(x)) for x in fine], data) or alt
+    full = _fit(alt.spec, data, search="full")
+    return full if full.nrmse_val < cur.nrmse_val else cur
 
 
 # --------------------------------------------------------------------------- what stays unexplained
@@ -1246,6 +1371,8 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None,
         cur = fitted
         used.add(cause)
         steps.append(ModelStep(_describe(cur.spec, cur.lin, ts, g), cur.nrmse, cur.sim, cur.nrmse_val))
+    # the first round's extensions must beat the baseline with its band re-tuned
+    ref = _band_reference(cur, data, cfg) if cfg.max_steps > len(findings) else cur
     for _ in range(cfg.max_steps - len(findings)):
         best = None
         gained = set()
@@ -1258,7 +1385,8 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None,
             ev, fitted = out
             if fitted.nrmse_val < cur.nrmse_val:
                 gained.add(cause)
-            if not _keep(cur, fitted, cause, data):
+            evidenced = _evidenced(cause, ctx.archive)
+            if not _keep(cur if evidenced else ref, fitted, cause, data, evidenced=evidenced):
                 continue
             if best is None or fitted.nrmse_val < best[2].nrmse_val:
                 best = (cause, ev, fitted)
@@ -1269,6 +1397,7 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None,
         # pay for its parameter on top of a better model
         live = gained
         cause, ev, fitted = best
+        ref = fitted
         used.add(cause)
         findings.append(_as_finding(cause, ev, fitted, cur, ts, g))
         cur = fitted

@@ -46,20 +46,17 @@ class QualityConfig:
         OP at its limits (0/100 % or a clipped extreme) for more than this share.
     gap_share : float
         Missing samples above this share give a warning (any gap is noted).
-    coarse_levels : int
-        Fewer distinct values than this is coarse quantization.
-    coarse_step_sigma : float
-        A quantization step above this multiple of the signal's standard
-        deviation is coarse.
     pi_r2 : float
         R^2 of the PI velocity-form fit above which MV behaves like an output
         (when it also fits better than OP itself).
 
     Notes
     -----
-    Whether a value sits on a lattice and how the archive compressed it are
-    decided by :func:`engine.archive.detect_archive` (its
-    :class:`~engine.archive.ArchiveConfig`), which the model check reads as well.
+    Whether a value sits on a lattice, whether that lattice is coarse and how
+    the archive compressed it are decided by :func:`engine.archive.detect_archive`
+    (its :class:`~engine.archive.ArchiveConfig`), which the model check reads as
+    well: the warning ``pv_quantized`` and the model check's quantization
+    finding rest on the same flag.
     """
 
     min_samples: int = 256
@@ -67,8 +64,6 @@ class QualityConfig:
     frozen_share: float = 0.2
     saturation_share: float = 0.05
     gap_share: float = 0.05
-    coarse_levels: int = 20
-    coarse_step_sigma: float = 0.25
     pi_r2: float = 0.97
 
 
@@ -304,14 +299,13 @@ def assess_quality(loop: Loop, config: QualityConfig | None = None) -> QualityRe
     op_levels, op_step = _levels_and_step(op)
     for name, x, levels, step, flat in (("pv", pv, pv_levels, pv_step, pv_flat),
                                         ("op", op, op_levels, op_step, op_flat)):
-        if flat or not arc[name].quantized:
+        if flat or not arc[name].coarse:
             continue
         sd = float(np.nanstd(x))
-        if levels < cfg.coarse_levels or step > cfg.coarse_step_sigma * sd:
-            flags.add(f"{name}_quantized")
-            warnings.append(f"{name} is coarsely quantized: {levels} distinct values, step {_fmt(step)} "
-                            f"({step / sd:.2f} of its standard deviation); quantization can cause or mimic "
-                            "limit cycles")
+        flags.add(f"{name}_quantized")
+        warnings.append(f"{name} is coarsely quantized: {levels} distinct values, step {_fmt(step)} "
+                        f"({step / sd:.2f} of its standard deviation); quantization can cause or mimic "
+                        "limit cycles")
 
     a_pv = arc["pv"]
     hold, straight = (a_pv.hold_share, a_pv.line_share) if not pv_flat else (0.0, 0.0)

@@ -240,11 +240,7 @@ def _ids(case):
 
 #: Hidden effects the check no longer finds since its gates read the validation
 #: part only (issue 15): kept, marked, so that a fix shows.
-MISSED = {
-    "quantization-thesis-15": "the gates read the validation part only (17.5 % of the record, n_eff 15), "
-                              "where the quantized model scores worse (NRMSE 0.12 -> 0.18); the test part "
-                              "would have kept it (0.047 -> 0.035)",
-}
+MISSED: dict[str, str] = {}
 
 
 @pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.xfail(strict=True, reason=MISSED[_ids(c)]))
