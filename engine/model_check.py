@@ -108,6 +108,10 @@ _EXTRA_PARAMS = {
 }
 
 
+#: A drifting band's mid-record value is kept above this share of the prior
+#: (a band re-centred below zero is no band).
+_MIN_BAND = 0.1
+
 #: A simulated valve step larger than this (% of span) is a move: the valve
 #: kernel holds its position exactly while stuck, so any rounding-sized
 #: threshold separates rest from motion.
@@ -155,9 +159,12 @@ class ModelCheckConfig:
         the model check in 613679e).
     min_operating_range : float
         The installed-characteristic extension is tried only where the valve
-        travels at least this much between its 5th and 95th percentile (20 %
+        travels at least this much between its 5th and 95th percentile (8 %
         of span: over a narrower range any characteristic is locally linear;
-        no measurement recorded, set in 70dd0a9).
+        set at 20 in 70dd0a9 without a measurement, where 11 of 15 development
+        loops with a hidden characteristic (class h, seeds 300000-300159)
+        travelled 9-16 % and the extension was never tried; at 8: named 1 -> 2
+        of 15, controls with a finding unchanged, held-out cases 5 -> 6 of 6).
     peak_band : float
         The residual's spectral peak is refined within ``1 -+ peak_band`` of
         its Welch frequency on a ``peak_pad``-fold zero-padded periodogram (0.3: wider
@@ -287,7 +294,7 @@ class ModelCheckConfig:
     harmonic_tol: float = 0.08
     slip_band_factors: tuple[float, ...] = (0.92, 0.96, 1.04, 1.08)
     slip_j_grid: tuple[float, float, int] = (0.1, 1.6, 16)
-    min_operating_range: float = 20.0
+    min_operating_range: float = 8.0
     peak_band: float = 0.3
     min_samples: int = 200
     min_fit_samples: int = 100
@@ -896,14 +903,22 @@ def _ext_drift(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] 
     ev = (f"the OP oscillation changes over the fit part: std {_fmt(a1 / ctx.g)} in its first third, "
           f"{_fmt(a3 / ctx.g)} in the last")
     S = cur.spec.S
+    # the band is a mid-record value (S - dS/2 at the first sample, S + dS/2 at
+    # the last); the prior is the band where quantification measured it, over
+    # the fit part (engine.diagnose) or the record's middle: the drift keeps
+    # the prior at either anchor, the fit part's centre or the record's middle
+    def drifting(dS: float, c: float) -> _Spec:
+        return replace(cur.spec, dS=dS, S=float(max(S + dS * c, _MIN_BAND * S)))
+
     reach, n_grid = ctx.cfg.drift_grid
     grid = S * np.linspace(-reach, reach, n_grid)
     grid = grid[grid != 0]
-    cands = [replace(cur.spec, dS=float(x)) for x in grid]
+    cands = [drifting(float(x), c) for c in (0.5 - 0.5 * data.n_fit / data.n, 0.0) for x in grid]
     best = _best(cands[0], cands[1:], data)
+    c = (best.spec.S - S) / best.spec.dS
     step, n_fine = ctx.cfg.drift_fine
     fine = best.spec.dS + S * step * np.linspace(-1, 1, n_fine)
-    best = _best_of([replace(cur.spec, dS=float(x)) for x in fine], data) or best
+    best = _best_of([drifting(float(x), c) for x in fine if x], data) or best
     return ev, _fit(best.spec, data, search="full")
 
 

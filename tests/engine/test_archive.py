@@ -81,3 +81,27 @@ def test_lattice_step_is_scale_free(step, shift, seed):
     assert f1.quantized == f2.quantized
     if f1.quantized:
         assert f2.step == pytest.approx(3.0 * f1.step, rel=1e-6)
+
+
+def test_a_coarse_lattice_with_few_jumps_is_a_lattice_on_any_span():
+    """A PV that jumps between a few coarse levels only a handful of times (a
+    quantized loop that barely moves) is a lattice on the fit part as on the
+    whole record, never a dead-band archive on one and a lattice on the other."""
+    levels = np.repeat([3.0, 4.5, 3.0, 1.5, 3.0, 4.5, 6.0, 4.5, 3.0, 1.5, 3.0, 4.5], 250)
+    for x in (levels[:1800], levels):
+        f = detect_archive(x + 0.25)
+        assert f.quantized and f.coarse and f.kind == "none"
+        assert f.step == pytest.approx(1.5)
+
+
+def test_quality_warns_of_quantization_exactly_where_the_detector_calls_the_lattice_coarse():
+    base = _walk()
+    sd = float(np.std(base))
+    for q in (0.02 * sd, 0.1 * sd, 0.4 * sd, 1.0 * sd):
+        x = q * np.round(base / q)
+        f = detect_archive(x)
+        flags = assess_quality(Loop(pv=x, op=_walk(seed=3))).flags
+        assert f.quantized
+        assert ("pv_quantized" in flags) == f.coarse, (q / sd, f.levels)
+    assert not detect_archive(0.02 * sd * np.round(base / (0.02 * sd))).coarse
+    assert detect_archive(sd * np.round(base / sd)).coarse

@@ -267,6 +267,16 @@ CLEAN = [
 ]
 
 
+@pytest.mark.parametrize("factor", [0.85, 1.08])
+@pytest.mark.parametrize("kw", CLEAN, ids=[f"{c['process']}-{c['seed']}" for c in CLEAN])
+def test_a_band_given_off_names_no_cause(kw, factor):
+    """Quantification's S is a prior: given 15 % low or 8 % high on a loop with
+    nothing hidden, no cause is named (the slip jump, whose band is re-tuned
+    around its J, once won by moving the band, not by its jump)."""
+    mc = check_model(_loop(**kw), kw.get("S", 4.0) * factor)
+    assert mc.findings == (), [(f.cause, round(f.gain_validation, 3), f.extension) for f in mc.findings]
+
+
 @pytest.mark.parametrize("kw", CLEAN, ids=[f"{c['process']}-{c['seed']}" for c in CLEAN])
 def test_loop_the_baseline_explains_gets_no_finding(kw):
     mc = check_model(_loop(**kw), kw.get("S", 4.0))
