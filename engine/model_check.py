@@ -259,8 +259,9 @@ class ModelCheckConfig:
         the validation error swings with any refit, and a gain of 0.2 there
         is noise (issue 16: 6 of 18 development controls got a finding).
     band_factors : tuple of float
-        The prior S re-tuned at J = 0 at these multiples ((0.7 .. 1.4):
-        quantification's band is a prior, 10-30 % off on a Kano or He valve):
+        The prior S re-tuned at J = 0 at these multiples ((0.5 .. 2.0):
+        quantification's band is a prior, 10-30 % off on a Kano or He valve,
+        twice the truth on some quantized development loops):
         the best of these J = 0 models is the reference every extension of
         the baseline must beat. A better band is no cause; without it the
         slip jump's own band re-tuning (``slip_band_factors``) was credited to
@@ -337,7 +338,7 @@ class ModelCheckConfig:
     n_eff_max_lags: int = 200
     n_eff_floor: float = 10.0
     min_dm_z: float = 2.0
-    band_factors: tuple[float, ...] = (0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 1.05, 1.1, 1.25, 1.4, 1.7, 2.0)
+    band_factors: tuple[float, ...] = (0.5, 0.7, 0.85, 0.93, 1.07, 1.15, 1.4, 2.0)
     band_fine: tuple[float, int] = (0.02, 2)
     quant_sigma_grid: tuple[float, ...] = (0.0, 0.1, 0.2, 0.3, 0.5, 0.75)
     evidenced_min_gain: float = 0.05
@@ -905,17 +906,16 @@ def _ext_drift(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] 
     S = cur.spec.S
     # the band is a mid-record value (S - dS/2 at the first sample, S + dS/2 at
     # the last); the prior is the band where quantification measured it, over
-    # the fit part (engine.diagnose) or the record's middle: the drift keeps
-    # the prior at either anchor, the fit part's centre or the record's middle
+    # the fit part (engine.diagnose): the drift keeps it at the fit part's centre
     def drifting(dS: float, c: float) -> _Spec:
         return replace(cur.spec, dS=dS, S=float(max(S + dS * c, _MIN_BAND * S)))
 
     reach, n_grid = ctx.cfg.drift_grid
     grid = S * np.linspace(-reach, reach, n_grid)
     grid = grid[grid != 0]
-    cands = [drifting(float(x), c) for c in (0.5 - 0.5 * data.n_fit / data.n, 0.0) for x in grid]
+    c = 0.5 - 0.5 * data.n_fit / data.n
+    cands = [drifting(float(x), c) for x in grid]
     best = _best(cands[0], cands[1:], data)
-    c = (best.spec.S - S) / best.spec.dS
     step, n_fine = ctx.cfg.drift_fine
     fine = best.spec.dS + S * step * np.linspace(-1, 1, n_fine)
     best = _best_of([drifting(float(x), c) for x in fine if x], data) or best
@@ -1203,7 +1203,7 @@ def _band_reference(cur: _Fitted, data: _Data, cfg: ModelCheckConfig) -> _Fitted
         return cur
     S = cur.spec.S
     alt = _best_of([replace(cur.spec, S=float(S * f)) for f in cfg.band_factors], data)
-    if alt is None or alt.rss_fit >= _fit(cur.spec, data, search="fixed", held=False).rss_fit:
+    if alt is None or alt.rss_fit >= cur.rss_fit:
         return cur
     # the fit is very sensitive to the band (8 % too wide: NRMSE 0.02 -> 0.13 on a
     # clean thesis loop): refine between the grid's points
@@ -1386,8 +1386,9 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None,
         cur = fitted
         used.add(cause)
         steps.append(ModelStep(_describe(cur.spec, cur.lin, ts, g), cur.nrmse, cur.sim, cur.nrmse_val))
-    # the first round's extensions must beat the baseline with its band re-tuned
-    ref = _band_reference(cur, data, cfg) if cfg.max_steps > len(findings) else cur
+    # the first round's extensions must also beat the baseline with its band
+    # re-tuned (fitted where one first beats the baseline)
+    ref: _Fitted | None = None
     for _ in range(cfg.max_steps - len(findings)):
         best = None
         gained = set()
@@ -1401,8 +1402,12 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None,
             if fitted.nrmse_val < cur.nrmse_val:
                 gained.add(cause)
             evidenced = _evidenced(cause, ctx.archive)
-            if not _keep(cur if evidenced else ref, fitted, cause, data, evidenced=evidenced):
+            if not _keep(cur, fitted, cause, data, evidenced=evidenced):
                 continue
+            if not evidenced:
+                ref = _band_reference(cur, data, cfg) if ref is None else ref
+                if ref is not cur and not _keep(ref, fitted, cause, data):
+                    continue
             if best is None or fitted.nrmse_val < best[2].nrmse_val:
                 best = (cause, ev, fitted)
         if best is None:

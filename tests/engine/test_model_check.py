@@ -226,9 +226,11 @@ HIDDEN = [
                                    noise=0.03, seed=16)),
     ("historian_compression", dict(process="thesis", compress="swinging_door", E=0.3, seed=1)),
     ("historian_compression", dict(process="fopdt_slow", compress="swinging_door", E=0.3, seed=2)),
-    ("stiction_drift", dict(process="fopdt", S=2.0, S_end=7.0, S_given=4.5, seed=0)),
-    ("stiction_drift", dict(process="fopdt", tuning=1, S=6.0, S_end=2.0, S_given=4.0, seed=18)),
-    ("stiction_drift", dict(process="thesis", tuning=1, S=2.0, S_end=5.0, S_given=3.5, noise=0.05,
+    # S_given: the band at the fit part's centre (the record's first 52.5 % is the fit part),
+    # where engine.diagnose's quantification measures the band it gives the check
+    ("stiction_drift", dict(process="fopdt", S=2.0, S_end=7.0, S_given=3.3, seed=0)),
+    ("stiction_drift", dict(process="fopdt", tuning=1, S=6.0, S_end=2.0, S_given=4.95, seed=18)),
+    ("stiction_drift", dict(process="thesis", tuning=1, S=2.0, S_end=5.0, S_given=2.8, noise=0.05,
                             seed=19)),
 ]
 
