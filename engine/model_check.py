@@ -29,10 +29,16 @@ stiction_drift           S moving linearly with time
 =======================  ==============================================================
 
 Each extension's gain ``1 - nrmse_after / nrmse_before`` is measured on the
-validation part; it is kept only where it is at least ``min_gain`` and lowers BIC
+validation part; it is kept only where it is at least ``min_gain``, lowers BIC
 computed with the residual's effective sample size (the residuals of a
 simulation are strongly autocorrelated; counting every sample as independent
-would reward any extra parameter). The search repeats on the extended model.
+would reward any extra parameter), is significant by the Diebold-Mariano test
+of the paired squared errors (:func:`_dm_z`), and in the first round also beats
+the J = 0 baseline with its band re-tuned (:func:`_band_reference`: a better
+band is no cause). Quantization and compression, which the archive detector
+(engine.archive) shows in the data, are kept on its flag where the read-back
+gains ``evidenced_min_gain`` (:func:`_evidenced`). The search repeats on the
+extended model.
 The findings report the gain on the test part. Before the search the process's
 structure is chosen (:func:`_integrating_structure`): where an integrator explains
 the validation part better than the baseline's lag (the loop's tag is never read),
