@@ -226,9 +226,11 @@ HIDDEN = [
                                    noise=0.03, seed=16)),
     ("historian_compression", dict(process="thesis", compress="swinging_door", E=0.3, seed=1)),
     ("historian_compression", dict(process="fopdt_slow", compress="swinging_door", E=0.3, seed=2)),
-    ("stiction_drift", dict(process="fopdt", S=2.0, S_end=7.0, S_given=4.5, seed=0)),
-    ("stiction_drift", dict(process="fopdt", tuning=1, S=6.0, S_end=2.0, S_given=4.0, seed=18)),
-    ("stiction_drift", dict(process="thesis", tuning=1, S=2.0, S_end=5.0, S_given=3.5, noise=0.05,
+    # S_given: the band at the fit part's centre (the record's first 52.5 % is the fit part),
+    # where engine.diagnose's quantification measures the band it gives the check
+    ("stiction_drift", dict(process="fopdt", S=2.0, S_end=7.0, S_given=3.3, seed=0)),
+    ("stiction_drift", dict(process="fopdt", tuning=1, S=6.0, S_end=2.0, S_given=4.95, seed=18)),
+    ("stiction_drift", dict(process="thesis", tuning=1, S=2.0, S_end=5.0, S_given=2.8, noise=0.05,
                             seed=19)),
 ]
 
@@ -240,11 +242,7 @@ def _ids(case):
 
 #: Hidden effects the check no longer finds since its gates read the validation
 #: part only (issue 15): kept, marked, so that a fix shows.
-MISSED = {
-    "quantization-thesis-15": "the gates read the validation part only (17.5 % of the record, n_eff 15), "
-                              "where the quantized model scores worse (NRMSE 0.12 -> 0.18); the test part "
-                              "would have kept it (0.047 -> 0.035)",
-}
+MISSED: dict[str, str] = {}
 
 
 @pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.xfail(strict=True, reason=MISSED[_ids(c)]))
@@ -269,6 +267,16 @@ CLEAN = [
     dict(process="fopdt_slow", seed=0),
     dict(process="fopdt_slow", S=2.0, seed=5),
 ]
+
+
+@pytest.mark.parametrize("factor", [0.85, 1.08])
+@pytest.mark.parametrize("kw", CLEAN, ids=[f"{c['process']}-{c['seed']}" for c in CLEAN])
+def test_a_band_given_off_names_no_cause(kw, factor):
+    """Quantification's S is a prior: given 15 % low or 8 % high on a loop with
+    nothing hidden, no cause is named (the slip jump, whose band is re-tuned
+    around its J, once won by moving the band, not by its jump)."""
+    mc = check_model(_loop(**kw), kw.get("S", 4.0) * factor)
+    assert mc.findings == (), [(f.cause, round(f.gain_validation, 3), f.extension) for f in mc.findings]
 
 
 @pytest.mark.parametrize("kw", CLEAN, ids=[f"{c['process']}-{c['seed']}" for c in CLEAN])
