@@ -768,6 +768,20 @@ def _size(loop: Loop, op: np.ndarray, pv: np.ndarray, e: np.ndarray, mv: np.ndar
     return S, S_source, None
 
 
+def _witness(loop: Loop, op: np.ndarray, pv: np.ndarray, t: _Tests, hf: HammersteinFit | None,
+             cfg: DiagnoseConfig, split: Split, failures: dict[str, str]) -> disc.ModelWitness | None:
+    """The model-based witness (:func:`engine.discriminators.model_witness`) on
+    every loop whose PV is not frozen, reusing the loop's identification where
+    it ran (its OP travel decides whether it applies)."""
+    if t.pv_frozen:
+        return None
+    return _run(failures, "model_witness", disc.model_witness, op, pv, loop.ts, split, hf,
+                min_gain=cfg.model_witness_min_gain, min_S_sigmas=cfg.model_witness_min_S_sigmas,
+                min_S=cfg.model_witness_min_S, min_travel_sigmas=cfg.model_witness_min_travel_sigmas,
+                linear_nrmse=cfg.model_witness_linear_nrmse,
+                max_gain_against=cfg.model_witness_max_gain_against)
+
+
 def _advice(loop: Loop, op: np.ndarray, pv: np.ndarray, sticky: bool, S: float, hf: HammersteinFit | None,
             mc: ModelCheck | None, pv_frozen: bool, cfg: DiagnoseConfig, split: Split,
             failures: dict[str, str], controller: PI | None = None
@@ -810,8 +824,9 @@ def _valve_stuck(t: _Tests, op: np.ndarray, pv: np.ndarray, cfg: DiagnoseConfig,
     return row
 
 
-def _rebuilt(t: _Tests, loop: Loop, quality: QualityReport | None, mc: ModelCheck | None, op: np.ndarray,
-             pv: np.ndarray, base: DiagnoseConfig, cfg: DiagnoseConfig) -> tuple[Evidence, ...]:
+def _rebuilt(t: _Tests, loop: Loop, quality: QualityReport | None, mc: ModelCheck | None,
+             witness: disc.ModelWitness | None, op: np.ndarray, pv: np.ndarray, base: DiagnoseConfig,
+             cfg: DiagnoseConfig) -> tuple[Evidence, ...]:
     """The evidence table rebuilt from the tests' results under another config
     (for :func:`marginal`; only a level loop's stick-slip detector is re-run, where
     its settings moved)."""
@@ -823,7 +838,9 @@ def _rebuilt(t: _Tests, loop: Loop, quality: QualityReport | None, mc: ModelChec
         t = replace(t, ss=_stickslip(op, pv, t.oscillating, cycle, True, cfg, {}))
     ev = _evidence(t, loop.n, integrating, quality, cfg)
     slip = evi.model_slip_evidence(mc, ctrl_phase=t.ctrl_phase, cfg=cfg) if mc is not None else None
-    return tuple(ev + [x for x in (slip, _valve_stuck(t, op, pv, cfg, [])) if x is not None])
+    wrow = evi.model_witness_evidence(witness, cfg) if witness is not None else None
+    return tuple(evi.silence_linear(ev + [x for x in (slip, wrow, _valve_stuck(t, op, pv, cfg, []))
+                                          if x is not None]))
 
 
 def _unusable(loop: Loop, quality: QualityReport | None, op: np.ndarray, pv: np.ndarray, n_finite: int,
@@ -937,12 +954,18 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None, *, controller: PI
     if mc is not None and not np.isfinite(S) and np.isfinite(mc.S):
         S, S_source = float(mc.S), "model_check"
     slip = evi.model_slip_evidence(mc, ctrl_phase=t.ctrl_phase, cfg=cfg) if mc is not None else None
-    ev += [x for x in (slip, _valve_stuck(t, op, pv, cfg, warnings)) if x is not None]
+    witness = _witness(loop, op, pv, t, hf, cfg, split, failures)
+    if witness is not None and witness.says == "stiction" and not np.isfinite(S) and witness.fit is not None:
+        # the witness's identification measured the band (issue 17: its S a size)
+        S, S_source, hf = float(witness.S), "identification", witness.fit
+    wrow = evi.model_witness_evidence(witness, cfg) if witness is not None else None
+    ev += [x for x in (slip, wrow, _valve_stuck(t, op, pv, cfg, warnings)) if x is not None]
     ev = evi.silence_linear(ev)
 
     state = LoopState(t.oscillating, t.pv_frozen, t.swing, failures.get("oscillation", ""))
     dec = decide(tuple(ev), cfg, state)
-    margin = marginal(tuple(ev), cfg, state, rebuild=lambda c: _rebuilt(t, loop, quality, mc, op, pv, cfg, c))
+    margin = marginal(tuple(ev), cfg, state,
+                      rebuild=lambda c: _rebuilt(t, loop, quality, mc, witness, op, pv, cfg, c))
     J, J_source, comp = _advice(loop, op, pv, dec.verdict == "stiction", S, hf, mc, t.pv_frozen, cfg, split, failures,
                       controller)
     cause = STUCK_CAUSE if t.pv_frozen else _cause(dec.verdict, t.oscillating, mc, t.ctrl_phase, cfg)

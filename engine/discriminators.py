@@ -20,6 +20,8 @@ level_kink_kurtosis -- kurtosis of PV's curvature of an integrating loop: kinks
 linear_relation    -- OP and the error one in-phase linear relation (a witness against).
 setpoint_step_response -- the setpoint steps as bench tests: steps answered late
                       while OP creeps (a witness for, and a direct S).
+model_witness      -- a linear OP -> PV model against a Hammerstein model with a
+                      stiction valve on the split's validation part (no oscillation needed).
 
 Every function returns a :class:`Discrimination` with the figure, the
 thresholds, and what the figure says ("stiction", "no_stiction" or "n/a").
@@ -34,7 +36,11 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from engine.errors import InputError, InsufficientData
-from engine.series import detrend, fill_gaps
+from engine.identify import OPPOSITE_TAP_GAIN, HammersteinFit, identify_hammerstein
+from engine.linear_fit import LINEAR_FIT, fit_linear, fit_process, search_grids, simulate_process, tau_grid
+from engine.series import detrend, dominant_period, fill_gaps
+from engine.simulate import DiscreteProcess
+from engine.split import Split
 
 __all__ = [
     "Discrimination",
@@ -47,6 +53,8 @@ __all__ = [
     "linear_relation",
     "setpoint_step_response",
     "StepReading",
+    "model_witness",
+    "ModelWitness",
     "half_cycles",
     "controller_phase",
 ]
@@ -1092,3 +1100,165 @@ def setpoint_step_response(
     return StepReading(test, float("nan"), thr, "n/a",
                        f"{n_late} of {wv.size} setpoint steps answered late (at least {min_late} read "
                        "stiction)", **counts)
+
+
+@dataclass(frozen=True)
+class ModelWitness(Discrimination):
+    """:class:`Discrimination` of the model-based witness, with the two models behind it.
+
+    Attributes
+    ----------
+    S, J : float
+        The Hammerstein model's stiction band and slip jump (OP units), NaN where none ran.
+    nrmse_linear, nrmse_stiction : float
+        RMS prediction error of PV on the split's validation part over PV's
+        standard deviation there: the linear model OP -> PV and the Hammerstein
+        model with the stiction valve.
+    noise_sd : float
+        OP's sample-to-sample noise (robust standard deviation), OP units.
+    fit : HammersteinFit or None
+        The Hammerstein model compared (the caller's, or identified here).
+    """
+
+    S: float = float("nan")
+    J: float = float("nan")
+    nrmse_linear: float = float("nan")
+    nrmse_stiction: float = float("nan")
+    noise_sd: float = float("nan")
+    fit: HammersteinFit | None = None
+
+
+def _noise_sd(x: np.ndarray) -> float:
+    """Robust sample-to-sample noise: 1.4826 MAD of the first difference over sqrt(2)."""
+    d = np.diff(x)
+    return float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2.0))
+
+
+def _linear_validation_nrmse(op: np.ndarray, pv: np.ndarray, ts: float, split: Split, q: int,
+                             max_samples: int) -> float:
+    """The linear dynamic model OP -> PV (FOPDT with an optional second tap,
+    output error, :func:`engine.linear_fit.fit_linear`) fitted on the fit part
+    on the identification's grid (every q-th sample, its last ``max_samples``),
+    simulated over the record: its NRMSE on the validation part."""
+    fit = split.fit
+    opq = np.ascontiguousarray(op[fit][::q][-max_samples:])
+    pvq = np.ascontiguousarray(pv[fit][::q][-max_samples:])
+    n = opq.size
+    period = dominant_period(pvq)
+    max_delay, tau_max = search_grids(n, period)
+    max_delay = int(max(1, min(max_delay, n // LINEAR_FIT.delay_record_divisor)))
+    lin = fit_linear(opq[None, :], pvq, 0, n, delays=np.arange(1, max_delay + 1),
+                     poles=tau_grid(tau_max, LINEAR_FIT.n_poles), nb=2, opp=OPPOSITE_TAP_GAIN)
+    proc = fit_process(lin, q, ts)
+    sim = simulate_process(DiscreteProcess(*proc.process), op) + float(lin.coef[-1])
+    resid = pv - sim
+    resid = resid - float(np.mean(resid[fit]))  # the bias from the fit part, as the identification's
+    val = split.validation
+    return float(np.sqrt(np.mean(resid[val] ** 2)) / max(float(np.std(pv[val])), 1e-300))
+
+
+def model_witness(
+    op: ArrayLike,
+    pv: ArrayLike,
+    ts: float,
+    split: Split,
+    fit: HammersteinFit | None = None,
+    *,
+    min_gain: float = 0.1,
+    min_S_sigmas: float = 6.0,
+    min_S: float = 0.5,
+    min_travel_sigmas: float = 10.0,
+    linear_nrmse: float = 0.5,
+    max_gain_against: float = 0.02,
+    max_samples: int = 4000,
+) -> ModelWitness:
+    """A linear dynamic model OP -> PV against a Hammerstein model with a stiction
+    valve (S, J free), compared on the split's validation part (issue 17
+    deliverable 1): a witness that needs no oscillation.
+
+    Parameters
+    ----------
+    op, pv : array_like
+        Controller output (% of span) and process variable (gaps interpolated).
+    ts : float
+        Sampling time, seconds.
+    split : Split
+        The loop's split (:mod:`engine.split`): both models are fitted on its
+        fit part and compared on its validation part; the test part is not read.
+    fit : HammersteinFit, optional
+        The loop's identification (:func:`engine.identify.identify_hammerstein`
+        with this split), where the caller ran it; else it is run here without
+        a prior band (the blind (S, J) grid).
+    min_gain : float
+        The stiction model must cut the validation RMS error by this share
+        (``1 - nrmse_stiction / nrmse_linear``) to witness for stiction.
+    min_S_sigmas : float
+        ... and its S must reach this many of OP's noise standard deviations:
+        a band inside OP's own noise (about +-3 sigma) is what noise alone fits
+        (the valve model then only filters OP's chatter).
+    min_S : float
+        ... and at least this band, % of span: a valve within the EnTech (1998)
+        control-valve dynamic specification (resolution 0.5 %) is no fault to report.
+    min_travel_sigmas : float
+        OP must travel (1st to 99th percentile on the fit part) this many
+        noise standard deviations, else "n/a": a valve that is never driven
+        through a band cannot be told from a linear one.
+    linear_nrmse, max_gain_against : float
+        Where the linear model already predicts the validation PV to this NRMSE
+        and the stiction model gains at most ``max_gain_against``, OP and PV are
+        one linear dynamic relation: a witness against.
+    max_samples : int
+        The linear model's grid, as the identification's (its last this-many
+        decimated samples of the fit part).
+
+    Returns
+    -------
+    ModelWitness
+        ``value`` is the gain ``1 - nrmse_stiction / nrmse_linear``.
+
+    Notes
+    -----
+    The Hammerstein check of Jelali (2008) and Choudhury et al. (2008): a
+    sticky valve makes the OP -> PV relation a piecewise one (the valve holds
+    through its band, then slips), which no linear model reproduces; a
+    healthy valve's loop is predicted as well by the linear model alone. The
+    comparison is on data neither model was fitted on (CONTRACT section 4).
+    """
+    thr = (max_gain_against, min_gain)
+    op = fill_gaps(np.asarray(op, dtype=float))
+    pv = fill_gaps(np.asarray(pv, dtype=float))
+    if split.n != op.size or op.size != pv.size:
+        raise InputError(f"op ({op.size}), pv ({pv.size}) and the split ({split.n}) must have one length")
+    op_fit = op[split.fit]
+    noise = _noise_sd(op_fit)
+    travel = float(np.percentile(op_fit, 99) - np.percentile(op_fit, 1))
+    if not (travel > 0 and travel >= min_travel_sigmas * noise):
+        return ModelWitness("model_witness", float("nan"), thr, "n/a",
+                            f"OP travels {travel:.3g} % on the fit part, under {min_travel_sigmas:g} of its noise "
+                            f"standard deviations ({noise:.3g}): not driven enough to tell a sticky valve",
+                            noise_sd=noise)
+    if fit is None:
+        fit = identify_hammerstein(op, pv, ts, split=split)
+    val = split.validation
+    sd_val = max(float(np.std(pv[val])), 1e-300)
+    nrmse_h = float(np.sqrt(np.mean((pv[val] - fit.pv_sim[val]) ** 2)) / sd_val)
+    nrmse_l = _linear_validation_nrmse(op, pv, ts, split, int(fit.decimation), max_samples)
+    gain = 1.0 - nrmse_h / nrmse_l if np.isfinite(nrmse_l) and nrmse_l > 0 else float("nan")
+    S, J = float(fit.S), float(fit.J)
+    figures = (f"validation NRMSE linear {nrmse_l:.3f}, with a stiction valve {nrmse_h:.3f} "
+               f"(S {S:.3g} %, J {J:.3g} %): gain {gain:.2f}")
+    if not np.isfinite(gain):
+        says, why = "n/a", f"{figures}: the models could not be compared"
+    elif gain >= min_gain and S >= max(min_S_sigmas * noise, min_S):
+        says, why = "stiction", (f"{figures}; a valve that holds through S {S:.3g} % (> {min_S_sigmas:g} OP noise "
+                                 f"sd, {min_S_sigmas * noise:.3g}) predicts held-out PV clearly better")
+    elif gain >= min_gain:
+        says, why = "n/a", (f"{figures}; but S is within OP's noise ({min_S_sigmas:g} sd {min_S_sigmas * noise:.3g}) "
+                            f"or under {min_S:g} %: what noise alone fits, or within a good valve's specification")
+    elif nrmse_l <= linear_nrmse and gain <= max_gain_against:
+        says, why = "no_stiction", (f"{figures}; OP and PV are one linear dynamic relation: "
+                                    "the stiction valve adds nothing on held-out data")
+    else:
+        says, why = "n/a", f"{figures}: neither model clearly better"
+    return ModelWitness("model_witness", gain, thr, says, why, S=S, J=J, nrmse_linear=nrmse_l,
+                        nrmse_stiction=nrmse_h, noise_sd=noise, fit=fit)

@@ -14,6 +14,7 @@ stickslip_ramp_evidence -- one long clean OP ramp with PV frozen, then a jump
 model_slip_evidence     -- the model check's slip-jump finding
 valve_stuck_evidence    -- the measured position never moves while OP travels
 linear_relation_evidence -- OP and the error one in-phase linear relation: a witness against
+model_witness_evidence  -- a Hammerstein model with a stiction valve against a linear one, held out
 silence_linear          -- the readings that need PV to hold while OP travels n/a there
 silence_saturated       -- shape tests' stiction votes n/a where OP sits at a limit
 
@@ -44,6 +45,7 @@ __all__ = [
     "bicoherence_evidence",
     "horch_evidence",
     "linear_relation_evidence",
+    "model_witness_evidence",
     "silence_linear",
     "model_slip_evidence",
     "shape_evidence",
@@ -229,6 +231,34 @@ class DiagnoseConfig:
     linear_relation_weight : float
         Weight of its "no_stiction" vote (one test's; it also silences
         :data:`HOLD_TESTS`, which is where its strength lies).
+    model_witness_min_gain : float
+        The model-based witness (:func:`engine.discriminators.model_witness`,
+        issue 17 deliverable 1) says stiction where the Hammerstein model with a
+        stiction valve cuts the linear OP -> PV model's validation RMS error by
+        this share. Set with the rule (a tenth: well above the few per cent an
+        extra parameter pair buys on held-out data); weighed by the calibrated
+        probability (bench/calibrate_probability.py), which fits its coefficient.
+    model_witness_min_S_sigmas : float
+        ... and its fitted S reaches this many of OP's noise standard deviations
+        (a band within OP's own +-3 sigma chatter is what noise alone fits; set
+        with the rule).
+    model_witness_min_S : float
+        ... and at least this band, % of span: the EnTech (1998) control-valve
+        dynamic specification's resolution, 0.5 %; a valve within it is no
+        fault to report (measured on the development family, bench/dev_family.py:
+        it removes healthy setpoint-step loops fitted S 0.05-0.24 %; every sticky
+        loop the witness found had S >= 1.2 %).
+    model_witness_min_travel_sigmas : float
+        OP's travel (1st-99th percentile of the fit part) in noise standard
+        deviations below which the witness is n/a: a valve never driven through a
+        band cannot be told from a linear one (set with the rule).
+    model_witness_linear_nrmse, model_witness_max_gain_against : float
+        The witness says no_stiction where the linear model predicts the
+        validation PV to this NRMSE and the stiction valve gains at most the
+        second figure: OP and PV one linear dynamic relation (issue 17
+        deliverable 2; set with the rule).
+    model_witness_weight : float
+        Weight of its votes in the rule-based score (one test's).
     refine_min_j_ratio : float
         The Hammerstein identification (run for every oscillating loop, or one
         with stuck-then-slip episodes) replaces the ellipse/cluster S only
@@ -282,6 +312,13 @@ class DiagnoseConfig:
     band_around_fundamental: tuple[float, float] = (0.5, 2.0)
     linear_relation_threshold: float = 0.95
     linear_relation_weight: float = 1.0
+    model_witness_min_gain: float = 0.1
+    model_witness_min_S_sigmas: float = 6.0
+    model_witness_min_S: float = 0.5
+    model_witness_min_travel_sigmas: float = 10.0
+    model_witness_linear_nrmse: float = 0.5
+    model_witness_max_gain_against: float = 0.02
+    model_witness_weight: float = 1.0
     refine_min_j_ratio: float = 0.2
     model_check: bool = True
     compensation: bool = True
@@ -561,3 +598,11 @@ def silence_linear(evidence: list[Evidence]) -> list[Evidence]:
     return [replace(x, says="n/a", reason=x.reason + note)
             if x.test in HOLD_TESTS and x.says == "stiction" and "op-mv" not in x.reason else x
             for x in evidence]
+
+
+def model_witness_evidence(d: Discrimination, cfg: DiagnoseConfig) -> Evidence:
+    """A linear OP -> PV model against a Hammerstein model with a stiction valve
+    (S, J free), on the split's validation part: a clear gain with S above OP's
+    noise says stiction (its S a size); the linear model predicting held-out PV
+    well with nothing to gain says no (:func:`engine.discriminators.model_witness`)."""
+    return _vote("model_witness", d.says, d.value, d.threshold[1], cfg.model_witness_weight, d.reason)

@@ -24,7 +24,8 @@ __all__ = ["FEATURES", "STICTION_MODEL", "ProbabilityModel", "features", "sticti
 #: Tests whose votes enter the probability; Yamashita's is split by the pair it read.
 TESTS = ("bicoherence", "bicoherence_cubic", "yamashita_mv", "yamashita_pv", "horch_xcorr", "area_ratio",
          "curve_fit_index", "op_curve_fit", "level_curve_fit", "level_kink_kurtosis", "stickslip_mv",
-         "stickslip", "stickslip_ramp", "model_slip_jump", "valve_stuck", "linear_relation", "sp_step_response")
+         "stickslip", "stickslip_ramp", "model_slip_jump", "valve_stuck", "linear_relation", "sp_step_response",
+         "model_witness")
 #: The feature names, in the order of the fit.
 #: (Episodes the stick-slip gates judged chance holds are no feature: fitted as one, they
 #: pushed healthy quiet loops with a few chance holds to P 0.45, undoing the gates'
