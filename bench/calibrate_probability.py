@@ -70,6 +70,28 @@ def collect(per_class: int, cache: pathlib.Path, only: list[str] | None = None,
     return out
 
 
+def class_weights(recs: list[dict], per_class_weight: bool) -> np.ndarray:
+    """A weight per record: 1, or with ``per_class_weight`` each development-family loop
+    weighted by its class's share of the family the tool is judged on (the classes'
+    ``default_count`` in evaluation/ranges.json: the family's design, not a figure measured
+    on it), so the fitted prior matches that mix of loops; the development-only class bh
+    (healthy twins of class b) takes class b's weight, the suites weight 1."""
+    if not per_class_weight:
+        return np.ones(len(recs))
+    from evaluation import family as fam
+
+    counts = {k: float(v.get("default_count", 0)) for k, v in fam.ranges()["classes"].items()}
+    counts["bh_sp_steps_healthy"] = counts["b_sp_steps_no_cycle"]
+    dev = [r for r in recs if r["group"] == "dev_family"]
+    per = {}
+    for r in dev:
+        cls = r["name"].split("/")[1]
+        per[cls] = per.get(cls, 0) + 1
+    mean_count = float(np.mean([counts[c] for c in per])) if per else 1.0
+    return np.array([counts[r["name"].split("/")[1]] / mean_count * (len(dev) / len(per)) / per[r["name"].split("/")[1]]
+                     if r["group"] == "dev_family" else 1.0 for r in recs])
+
+
 def _design(recs: list[dict]) -> tuple[np.ndarray, np.ndarray]:
     from engine.evidence import Evidence
 
@@ -85,16 +107,17 @@ def _design(recs: list[dict]) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(X, float), np.asarray(y, float)
 
 
-def fit_logistic(X: np.ndarray, y: np.ndarray, l2: float) -> tuple[float, np.ndarray]:
-    """Newton (IRLS) for the penalised log-likelihood; the intercept is not penalised."""
+def fit_logistic(X: np.ndarray, y: np.ndarray, l2: float, sw: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+    """Newton (IRLS) for the penalised (sample-weighted) log-likelihood; the intercept is not penalised."""
     A = np.column_stack([np.ones(len(X)), X])
+    sw = np.ones(len(X)) if sw is None else sw
     w = np.zeros(A.shape[1])
     pen = np.full(A.shape[1], l2)
     pen[0] = 0.0
     for _ in range(100):
         p = 1.0 / (1.0 + np.exp(-A @ w))
-        g = A.T @ (y - p) - pen * w
-        H = (A * (p * (1 - p))[:, None]).T @ A + np.diag(pen)
+        g = A.T @ (sw * (y - p)) - pen * w
+        H = (A * (sw * p * (1 - p))[:, None]).T @ A + np.diag(pen)
         step = np.linalg.solve(H, g)
         w += step
         if np.max(np.abs(step)) < 1e-8:
@@ -117,8 +140,8 @@ def fit_new(X: np.ndarray, y: np.ndarray, offset: np.ndarray, l2: float) -> np.n
     return w
 
 
-def reliability(p: np.ndarray, y: np.ndarray) -> None:
-    print("\nreliability (development): bin, loops, mean P, observed sticky share")
+def reliability(p: np.ndarray, y: np.ndarray, what: str = "development") -> None:
+    print(f"\nreliability ({what}): bin, loops, mean P, observed sticky share")
     for a, b in ((0, .2), (.2, .4), (.4, .6), (.6, .8), (.8, 1.0001)):
         s = (p >= a) & (p < b)
         if s.any():
@@ -147,6 +170,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--l2", type=float, default=1.0)
     ap.add_argument("--p-lo", type=float, default=0.35)
     ap.add_argument("--p-hi", type=float, default=0.65)
+    ap.add_argument("--class-weights", action="store_true",
+                    help="weight the development-family loops by their class's share of the judged family")
     ap.add_argument("--only", help="comma-separated features to fit alone, the calibrated model "
                     "(engine.probability.STICTION_MODEL) held fixed for the rest")
     args = ap.parse_args(argv)
@@ -156,7 +181,9 @@ def main(argv: list[str] | None = None) -> None:
             list({r["name"]: r for c in caches for r in json.loads(c.read_text())}.values()))
     if not args.fit:
         return
-    X, y = _design(recs)
+    keep = [r for r in recs if r["label"] is not None and not r["pv_frozen"]]
+    X, y = _design(keep)
+    sw = class_weights(keep, args.class_weights)
     if args.only:
         from engine.probability import STICTION_MODEL as M
 
@@ -172,7 +199,7 @@ def main(argv: list[str] | None = None) -> None:
         reliability(p, y)
         verdict_figures(p, y, args.p_lo, args.p_hi)
         return
-    b0, w = fit_logistic(X, y, args.l2)
+    b0, w = fit_logistic(X, y, args.l2, sw)
     print(f"{len(y)} development loops ({int(y.sum())} sticky, {int((1 - y).sum())} healthy), "
           f"L2 {args.l2}")
     print(f"intercept={b0:.3f},")
@@ -182,6 +209,10 @@ def main(argv: list[str] | None = None) -> None:
     p = 1.0 / (1.0 + np.exp(-(b0 + X @ w)))
     reliability(p, y)
     verdict_figures(p, y, args.p_lo, args.p_hi)
+    dev = np.array([r["group"] == "dev_family" for r in keep])
+    if dev.any():
+        reliability(p[dev], y[dev], "development family only, unweighted")
+        verdict_figures(p[dev], y[dev], args.p_lo, args.p_hi)
 
 
 if __name__ == "__main__":

@@ -515,6 +515,7 @@ class _Tests:
     ss_mv: StickSlipResult | None
     linear: Discrimination | None = None
     sp_steps: disc.StepReading | None = None
+    mv_held: int | None = None
 
     @property
     def pv_frozen(self) -> bool:
@@ -625,7 +626,9 @@ def _run_tests(loop: Loop, pv: np.ndarray, op: np.ndarray, e: np.ndarray, mv: np
     # the setpoint's steps read as bench tests (a recorded SP only; e = SP - PV)
     sp_steps = (_run(failures, "sp_step_response", disc.setpoint_step_response, op, pv, pv + e)
                 if loop.sp is not None and not (ss is not None and ss.pv_frozen) else None)
-    return _Tests(osc, oscillating, period, swing, bic, yam, quant, dres, ctrl_phase, ss, ss_mv, linear, sp_steps)
+    held = evi.mv_holds(op, mv, ss_mv, cfg) if ss_mv is not None and mv is not None else None
+    return _Tests(osc, oscillating, period, swing, bic, yam, quant, dres, ctrl_phase, ss, ss_mv, linear, sp_steps,
+                  held)
 
 
 def _evidence(t: _Tests, n: int, integrating: bool, quality: QualityReport | None,
@@ -640,7 +643,7 @@ def _evidence(t: _Tests, n: int, integrating: bool, quality: QualityReport | Non
     for k, d in t.dres.items():
         rows.append(evi.horch_evidence(d, cfg) if k == "horch_xcorr" else evi.shape_evidence(k, d))
     if t.ss_mv is not None:
-        rows.append(evi.stickslip_mv_evidence(t.ss_mv, cfg))
+        rows.append(evi.stickslip_mv_evidence(t.ss_mv, cfg, t.mv_held))
     if t.ss is not None and not t.pv_frozen:
         level_fit = t.dres.get("level_curve_fit")
         sine_pv = integrating and level_fit is not None and level_fit.says == "no_stiction"
@@ -772,9 +775,17 @@ def _witness(loop: Loop, op: np.ndarray, pv: np.ndarray, t: _Tests, hf: Hammerst
              cfg: DiagnoseConfig, split: Split, failures: dict[str, str]) -> disc.ModelWitness | None:
     """The model-based witness (:func:`engine.discriminators.model_witness`) on
     every loop whose PV is not frozen, reusing the loop's identification where
-    it ran (its OP travel decides whether it applies)."""
+    it ran (its OP travel decides whether it applies). Not on a level loop:
+    the identification's linear part is a lag, which cannot hold an
+    integrator (measured on bench_isdb --suite dev_level: the witness said
+    stiction for 39 of 96 healthy level loops and no for 29 of 128 sticky ones)."""
     if t.pv_frozen:
         return None
+    if loop.loop_type == "level":
+        return disc.ModelWitness("model_witness", float("nan"), (cfg.model_witness_max_gain_against,
+                                                                 cfg.model_witness_min_gain), "n/a",
+                                 "not read on a level loop: the Hammerstein identification's linear part is a "
+                                 "lag, which cannot hold the integrator (the model check fits one)")
     return _run(failures, "model_witness", disc.model_witness, op, pv, loop.ts, split, hf,
                 min_gain=cfg.model_witness_min_gain, min_S_sigmas=cfg.model_witness_min_S_sigmas,
                 min_S=cfg.model_witness_min_S, min_travel_sigmas=cfg.model_witness_min_travel_sigmas,

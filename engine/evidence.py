@@ -9,6 +9,7 @@ horch_evidence          -- Horch 1999's OP-PV cross-correlation
 shape_evidence          -- area_ratio, curve_fit_index, op_curve_fit, level_curve_fit,
                            level_kink_kurtosis (the discriminators' own votes)
 stickslip_mv_evidence   -- stuck-then-slip episodes of the measured valve position
+mv_holds                -- of those, the episodes in which the position really held while OP moved
 stickslip_evidence      -- stuck-then-slip episodes on PV (or a level loop's dPV/dt)
 stickslip_ramp_evidence -- one long clean OP ramp with PV frozen, then a jump
 model_slip_evidence     -- the model check's slip-jump finding
@@ -46,6 +47,7 @@ __all__ = [
     "horch_evidence",
     "linear_relation_evidence",
     "model_witness_evidence",
+    "mv_holds",
     "silence_linear",
     "model_slip_evidence",
     "shape_evidence",
@@ -231,6 +233,13 @@ class DiagnoseConfig:
     linear_relation_weight : float
         Weight of its "no_stiction" vote (one test's; it also silences
         :data:`HOLD_TESTS`, which is where its strength lies).
+    mv_hold_share : float
+        A valve-position episode is a hold only where the position moved less
+        than this share of OP's travel over the stuck phase (a healthy valve's
+        position follows OP; measured on the development family,
+        bench/dev_family.py: healthy class-bh loops had "holds" of +-0.06-0.11 %
+        while OP moved 0.09-0.19 %, sticky loops' positions held within
+        +-0.01-0.4 % while OP moved 0.9-6.5 %; half is set with the rule).
     model_witness_min_gain : float
         The model-based witness (:func:`engine.discriminators.model_witness`,
         issue 17 deliverable 1) says stiction where the Hammerstein model with a
@@ -312,6 +321,7 @@ class DiagnoseConfig:
     band_around_fundamental: tuple[float, float] = (0.5, 2.0)
     linear_relation_threshold: float = 0.95
     linear_relation_weight: float = 1.0
+    mv_hold_share: float = 0.5
     model_witness_min_gain: float = 0.1
     model_witness_min_S_sigmas: float = 6.0
     model_witness_min_S: float = 0.5
@@ -445,16 +455,39 @@ def shape_evidence(test: str, d: Discrimination) -> Evidence:
     return _vote(test, d.says, d.value, d.threshold[1], 1.0, d.reason)
 
 
-def stickslip_mv_evidence(ss_mv: StickSlipResult, cfg: DiagnoseConfig) -> Evidence:
-    """Episodes of the measured valve position: a direct observation of the valve."""
-    if ss_mv.count >= cfg.min_episodes:
+def mv_holds(op: np.ndarray, mv: np.ndarray, ss_mv: StickSlipResult, cfg: DiagnoseConfig) -> int:
+    """Valve-position episodes in which the valve really held: its position moved
+    less than ``mv_hold_share`` of OP's travel over the stuck phase (ends averaged
+    over a fifth of the phase). MV and OP are both % of span and a healthy valve's
+    position follows OP, so a "hold" within MV's band while OP moves little more
+    than that band is the band, not the valve."""
+    held = 0
+    for ep in ss_mv.episodes:
+        k = max(1, (ep.stop - ep.start + 1) // 5)
+        d_mv = float(np.mean(mv[ep.stop - k + 1:ep.stop + 1]) - np.mean(mv[ep.start:ep.start + k]))
+        d_op = float(np.mean(op[ep.stop - k + 1:ep.stop + 1]) - np.mean(op[ep.start:ep.start + k]))
+        held += bool(abs(d_op) > 0 and abs(d_mv) <= cfg.mv_hold_share * abs(d_op))
+    return held
+
+
+def stickslip_mv_evidence(ss_mv: StickSlipResult, cfg: DiagnoseConfig, held: int | None = None) -> Evidence:
+    """Episodes of the measured valve position: a direct observation of the valve.
+
+    ``held``: the episodes in which the position moved under ``mv_hold_share``
+    of OP's travel (:func:`mv_holds`; all of them where not given)."""
+    held = ss_mv.count if held is None else held
+    why = "valve position: " + ss_mv.reason
+    if ss_mv.count >= cfg.min_episodes and held >= cfg.min_episodes:
         says = "stiction"
+    elif ss_mv.count >= cfg.min_episodes:
+        says = "n/a"
+        why += (f"; but in only {held} of them did the position move under {cfg.mv_hold_share:.0%} of OP's "
+                "travel: it followed OP within its own band, no hold")
     elif ss_mv.count == 0 and not ss_mv.pv_frozen and ss_mv.op_travel_total > 0:
         says = "no_stiction"
     else:
         says = "n/a"
-    return _vote("stickslip_mv", says, ss_mv.count, cfg.min_episodes, cfg.direct_weight,
-                 "valve position: " + ss_mv.reason)
+    return _vote("stickslip_mv", says, held, cfg.min_episodes, cfg.direct_weight, why)
 
 
 def _stuck_samples(episodes: Iterable[Episode]) -> int:

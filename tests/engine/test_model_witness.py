@@ -54,3 +54,15 @@ def test_op_inside_its_noise_is_not_judged():
     pv = 20.0 + rng.normal(size=4000)
     w = model_witness(op, pv, 1.0, make_split(op.size))
     assert w.says == "n/a" and "not driven enough" in w.reason
+
+
+def test_diagnose_carries_the_witness_as_its_own_row():
+    from engine.diagnose import diagnose
+    from engine.types import Loop
+
+    op, pv = _series(Choudhury(2.0, 0.5), seed=7)
+    d = diagnose(Loop(pv=pv, op=op, ts=1.0, name="w"))
+    row = next(e for e in d.evidence if e.test == "model_witness")
+    assert row.says == "stiction", row.reason
+    assert d.verdict == "stiction", d.reason
+    assert np.isfinite(d.S) and 1.0 < d.S < 3.0, (d.S, d.S_source)
