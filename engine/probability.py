@@ -107,54 +107,59 @@ def stiction_probability(evidence: Iterable[Evidence], *, oscillating: bool, swi
     return 1.0 / (1.0 + math.exp(-max(-50.0, min(50.0, z))))
 
 
-#: The calibrated model. Fitted by ``bench/calibrate_probability.py --collect --fit`` (L2 1.0,
-#: Newton's method on the penalised log-likelihood) on development data only: the simulated suites
-#: and the 12 labelled ISDB loops of bench/bench_isdb.py and 12 loops a class of the development
-#: family (bench/dev_family.py: evaluation's generator functions on shifted ranges, seeds
-#: 100000-169999); never on the test family. Stuck valves (PV frozen) are left out: their verdict
-#: is not the probability's. The script prints the fit and its reliability table; on those loops
-#: (in-sample): P in [0.8, 1] for 250 loops, mean 0.974, sticky 1.000; [0.2, 0.4) 152 loops, mean
-#: 0.303, sticky 0.289; [0, 0.2) 268 loops, mean 0.042, sticky 0.015. p_lo / p_hi 0.35 / 0.65
-#: chosen there: 0.30 / 0.70 left the quiet loops (no vote, no oscillation: P 0.34) inconclusive,
-#: 18 % of the loops; 0.35 / 0.65 gives sticky found 0.826, healthy cleared 0.974, inconclusive
-#: 2.3 %, 1 false alarm of 379. "sp_step_response:stiction" (issue 17, added after that fit) is
-#: not refitted with the rest: it carries stickslip_ramp's fitted weight, the direct reading it
-#: repeats on setpoint steps (OP creeping through the band while PV holds). Fitted alone with the
-#: rest held fixed (``--only``) on 83 development-family loops it reads 0.93, L2-shrunk: only 5 of
-#: them had the row, all sticky; a full refit over every suite was not run (time).
+#: The calibrated model. Fitted by ``bench/calibrate_probability.py --collect --fit --per-class 24
+#: --class-weights`` (L2 1.0, Newton's method on the penalised log-likelihood) on development data
+#: only: the simulated suites and the 12 labelled ISDB loops of bench/bench_isdb.py (isdb, thesis,
+#: thesis_nomv, short, other, sweep_tuning, sweep_sticky, sweep_sinus, dev_level) and 24 loops a
+#: class of the development family (bench/dev_family.py: evaluation's generator functions on
+#: shifted ranges, seeds 100000-179999), each development-family loop weighted by its class's
+#: share of the judged family (the classes' default_count in evaluation/ranges.json, the family's
+#: design: the prior then matches that mix of loops); never on the test family. Stuck valves (PV
+#: frozen) are left out: their verdict is not the probability's. Refitted in full for issue 17 with
+#: every row as it now is (the model_witness row added, stickslip_mv counting only real holds,
+#: sp_step_response fitted with the rest). The script prints the fit and its reliability table; on
+#: those 770 loops (in-sample): P in [0.8, 1] 258 loops, mean 0.969, sticky 0.992; [0.6, 0.8) 19,
+#: 0.709, 1.000; [0.4, 0.6) 28, 0.523, 0.429; [0.2, 0.4) 169, 0.288, 0.272; [0, 0.2) 296, 0.047,
+#: 0.017. p_lo / p_hi 0.35 / 0.65 (chosen with the previous fit: 0.30 / 0.70 left the quiet loops,
+#: no vote and no oscillation, inconclusive): sticky found 0.811, healthy cleared 0.951,
+#: inconclusive 4.3 %, 2 false alarms of 432 (in-sample).
 STICTION_MODEL = ProbabilityModel(
-    intercept=-0.670,
+    intercept=-0.784,
     coef={
-        "bicoherence:stiction": -0.017,
-        "bicoherence:no_stiction": -0.544,
-        "bicoherence_cubic:stiction": 1.383,
-        "yamashita_mv:stiction": 1.822,
-        "yamashita_mv:no_stiction": -0.25,
-        "yamashita_pv:stiction": 0.053,
-        "horch_xcorr:stiction": 0.975,
-        "horch_xcorr:no_stiction": -0.455,
-        "area_ratio:stiction": 1.53,
-        "area_ratio:no_stiction": -1.517,
-        "curve_fit_index:stiction": 1.435,
-        "curve_fit_index:no_stiction": -0.489,
-        "op_curve_fit:stiction": 1.5,
-        "op_curve_fit:no_stiction": -0.941,
-        "level_curve_fit:stiction": 3.427,
-        "level_curve_fit:no_stiction": -1.961,
-        "level_kink_kurtosis:no_stiction": -0.71,
-        "stickslip_mv:stiction": 0.992,
-        "stickslip_mv:no_stiction": -0.808,
-        "stickslip:stiction": 1.582,
-        "stickslip_ramp:stiction": 1.49,
-        "model_slip_jump:stiction": 1.466,
-        "linear_relation:no_stiction": -1.19,
-        "sp_step_response:stiction": 1.49,
-        "oscillating": -0.702,
-        "swing": -0.669,
+        "bicoherence:stiction": -0.015,
+        "bicoherence:no_stiction": -0.479,
+        "bicoherence_cubic:stiction": 1.404,
+        "yamashita_mv:stiction": 2.067,
+        "yamashita_mv:no_stiction": 0.242,
+        "yamashita_pv:stiction": 0.043,
+        "horch_xcorr:stiction": 1.222,
+        "horch_xcorr:no_stiction": -0.537,
+        "area_ratio:stiction": 1.643,
+        "area_ratio:no_stiction": -1.586,
+        "curve_fit_index:stiction": 1.276,
+        "curve_fit_index:no_stiction": -0.433,
+        "op_curve_fit:stiction": 1.445,
+        "op_curve_fit:no_stiction": -0.747,
+        "level_curve_fit:stiction": 3.271,
+        "level_curve_fit:no_stiction": -1.936,
+        "level_kink_kurtosis:no_stiction": -0.686,
+        "stickslip_mv:stiction": 1.549,
+        "stickslip_mv:no_stiction": -1.18,
+        "stickslip:stiction": 1.468,
+        "stickslip_ramp:stiction": 1.433,
+        "model_slip_jump:stiction": 0.53,
+        "valve_stuck:stiction": 0.028,
+        "linear_relation:no_stiction": -0.812,
+        "sp_step_response:stiction": 0.59,
+        "model_witness:stiction": 0.96,
+        "model_witness:no_stiction": -0.719,
+        "oscillating": -0.565,
+        "swing": -0.39,
     },
     p_lo=0.35,
     p_hi=0.65,
-    fitted_on=("bench/calibrate_probability.py (L2 1.0) on 696 development loops (317 sticky, 379 healthy): "
-               "bench_isdb suites isdb, thesis, thesis_nomv, short, other, sweep_tuning, sweep_sticky, "
-               "sweep_sinus, dev_level and 12 loops a class of bench/dev_family.py; never the test family"),
+    fitted_on=("bench/calibrate_probability.py --class-weights (L2 1.0) on 770 development loops (338 sticky, "
+               "432 healthy): bench_isdb suites isdb, thesis, thesis_nomv, short, other, sweep_tuning, "
+               "sweep_sticky, sweep_sinus, dev_level and 24 loops a class of bench/dev_family.py; never the "
+               "test family"),
 )
