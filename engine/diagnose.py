@@ -966,8 +966,10 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None, *, controller: PI
         S, S_source = float(mc.S), "model_check"
     slip = evi.model_slip_evidence(mc, ctrl_phase=t.ctrl_phase, cfg=cfg) if mc is not None else None
     witness = _witness(loop, op, pv, t, hf, cfg, split, failures)
-    if witness is not None and witness.says == "stiction" and not np.isfinite(S) and witness.fit is not None:
-        # the witness's identification measured the band (issue 17: its S a size)
+    if (witness is not None and witness.says == "stiction" and not (np.isfinite(S) and S > 0)
+            and witness.fit is not None):
+        # the witness's identification measured the band (issue 17: its S a size);
+        # a model check started from no band (S 0) measured none
         S, S_source, hf = float(witness.S), "identification", witness.fit
     wrow = evi.model_witness_evidence(witness, cfg) if witness is not None else None
     ev += [x for x in (slip, wrow, _valve_stuck(t, op, pv, cfg, warnings)) if x is not None]

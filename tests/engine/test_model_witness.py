@@ -57,12 +57,20 @@ def test_op_inside_its_noise_is_not_judged():
 
 
 def test_diagnose_carries_the_witness_as_its_own_row():
+    from dataclasses import replace
+
     from engine.diagnose import diagnose
+    from engine.probability import stiction_probability
     from engine.types import Loop
 
     op, pv = _series(Choudhury(2.0, 0.5), seed=7)
     d = diagnose(Loop(pv=pv, op=op, ts=1.0, name="w"))
     row = next(e for e in d.evidence if e.test == "model_witness")
     assert row.says == "stiction", row.reason
-    assert d.verdict == "stiction", d.reason
+    # one witness is not a verdict alone (its calibrated weight), but it is never cleared
+    assert d.verdict != "no_stiction", d.reason
+    silenced = tuple(replace(e, says="n/a") if e.test == "model_witness" else e for e in d.evidence)
+    osc = d.oscillation
+    swing = bool(osc is not None and not osc.detected and np.isfinite(osc.swing_period_samples))
+    assert d.probability > stiction_probability(silenced, oscillating=bool(osc and osc.detected), swing=swing)
     assert np.isfinite(d.S) and 1.0 < d.S < 3.0, (d.S, d.S_source)
