@@ -11,7 +11,7 @@ out) on the features of :func:`engine.probability.features`: one indicator per t
 Prints the coefficients as the Python literal of the constant, a reliability table (observed
 sticky share per probability bin) and the verdict figures at the chosen p_lo / p_hi.
 
-Run: ``.venv/bin/python bench/calibrate_probability.py --collect --fit``; ``--only F1,F2`` fits
+Run: ``.venv/bin/python bench/calibrate_probability.py --collect --fit --per-class 24 --class-weights``; ``--only F1,F2`` fits
 those features' coefficients alone with the rest of the calibrated model held fixed (a new row's
 weight without refitting the others).
 (``--per-class N`` development-family loops a class, default 12; ``--cache FILE``).
@@ -107,7 +107,26 @@ def _design(recs: list[dict]) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(X, float), np.asarray(y, float)
 
 
-def fit_logistic(X: np.ndarray, y: np.ndarray, l2: float, sw: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+def fit_logistic(X: np.ndarray, y: np.ndarray, l2: float, sw: np.ndarray | None = None,
+                 signs: np.ndarray | None = None) -> tuple[float, np.ndarray]:
+    """The penalised (sample-weighted) logistic fit, each coefficient on its side: with
+    ``signs`` (+1 a vote for stiction, -1 a vote against, 0 free) a coefficient fitted
+    on the wrong side is held at 0 and the rest refitted, until none is (an active set:
+    a test saying "no stiction" cannot raise P(stiction), one saying "stiction" cannot
+    lower it; where the data would have it so the vote carries no evidence of its own)."""
+    signs = np.zeros(X.shape[1]) if signs is None else signs
+    free = np.ones(X.shape[1], bool)
+    while True:
+        b0, w_free = _fit_logistic(X[:, free], y, l2, sw)
+        w = np.zeros(X.shape[1])
+        w[free] = w_free
+        wrong = free & (signs * w < 0)
+        if not wrong.any():
+            return b0, w
+        free &= ~wrong
+
+
+def _fit_logistic(X: np.ndarray, y: np.ndarray, l2: float, sw: np.ndarray | None = None) -> tuple[float, np.ndarray]:
     """Newton (IRLS) for the penalised (sample-weighted) log-likelihood; the intercept is not penalised."""
     A = np.column_stack([np.ones(len(X)), X])
     sw = np.ones(len(X)) if sw is None else sw
@@ -199,7 +218,9 @@ def main(argv: list[str] | None = None) -> None:
         reliability(p, y)
         verdict_figures(p, y, args.p_lo, args.p_hi)
         return
-    b0, w = fit_logistic(X, y, args.l2, sw)
+    signs = np.array([1.0 if k.endswith(":stiction") else -1.0 if k.endswith(":no_stiction") else 0.0
+                      for k in FEATURES])
+    b0, w = fit_logistic(X, y, args.l2, sw, signs)
     print(f"{len(y)} development loops ({int(y.sum())} sticky, {int((1 - y).sum())} healthy), "
           f"L2 {args.l2}")
     print(f"intercept={b0:.3f},")

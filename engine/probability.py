@@ -108,58 +108,59 @@ def stiction_probability(evidence: Iterable[Evidence], *, oscillating: bool, swi
 
 
 #: The calibrated model. Fitted by ``bench/calibrate_probability.py --collect --fit --per-class 24
-#: --class-weights`` (L2 1.0, Newton's method on the penalised log-likelihood) on development data
-#: only: the simulated suites and the 12 labelled ISDB loops of bench/bench_isdb.py (isdb, thesis,
+#: --class-weights`` (L2 1.0, Newton's method on the penalised log-likelihood, each vote's
+#: coefficient held on its own side: a vote against cannot raise P) on development data only: the
+#: simulated suites and the 12 labelled ISDB loops of bench/bench_isdb.py (isdb, thesis,
 #: thesis_nomv, short, other, sweep_tuning, sweep_sticky, sweep_sinus, dev_level) and 24 loops a
 #: class of the development family (bench/dev_family.py: evaluation's generator functions on
 #: shifted ranges, seeds 100000-179999), each development-family loop weighted by its class's
 #: share of the judged family (the classes' default_count in evaluation/ranges.json, the family's
-#: design: the prior then matches that mix of loops); never on the test family. Stuck valves (PV
-#: frozen) are left out: their verdict is not the probability's. Refitted in full for issue 17 with
-#: every row as it now is (the model_witness row added, stickslip_mv counting only real holds,
-#: sp_step_response fitted with the rest). The script prints the fit and its reliability table; on
-#: those 770 loops (in-sample): P in [0.8, 1] 258 loops, mean 0.969, sticky 0.992; [0.6, 0.8) 19,
-#: 0.709, 1.000; [0.4, 0.6) 28, 0.523, 0.429; [0.2, 0.4) 169, 0.288, 0.272; [0, 0.2) 296, 0.047,
-#: 0.017. p_lo / p_hi 0.35 / 0.65 (chosen with the previous fit: 0.30 / 0.70 left the quiet loops,
-#: no vote and no oscillation, inconclusive): sticky found 0.811, healthy cleared 0.951,
-#: inconclusive 4.3 %, 2 false alarms of 432 (in-sample).
+#: design); never on the test family. Stuck valves (PV frozen) are left out: their verdict is not
+#: the probability's. Refitted in full for issue 17 with every row as it now is (the model_witness
+#: row added, stickslip_mv counting only real holds, sp_step_response fitted with the rest); two
+#: votes the data give no evidence of their own are held at 0 by the sign rule
+#: (yamashita_mv:no_stiction, fitted +0.24 without it: Yamashita's op-mv "no" is also what a
+#: noisy position transmitter gives a sticky valve; bicoherence:stiction, -0.02). The script
+#: prints the fit and its reliability table; on those 770 loops (in-sample): P in [0.8, 1] 258
+#: loops, mean 0.969, sticky 0.992; [0.6, 0.8) 19, 0.710, 1.000; [0.4, 0.6) 28, 0.519, 0.429;
+#: [0.2, 0.4) 165, 0.292, 0.267; [0, 0.2) 300, 0.049, 0.023. p_lo / p_hi 0.35 / 0.65 (chosen with
+#: the previous fit: 0.30 / 0.70 left the quiet loops, no vote and no oscillation, inconclusive):
+#: sticky found 0.811, healthy cleared 0.956, inconclusive 3.9 %, 2 false alarms of 432 (in-sample).
 STICTION_MODEL = ProbabilityModel(
-    intercept=-0.784,
+    intercept=-0.768,
     coef={
-        "bicoherence:stiction": -0.015,
-        "bicoherence:no_stiction": -0.479,
-        "bicoherence_cubic:stiction": 1.404,
-        "yamashita_mv:stiction": 2.067,
-        "yamashita_mv:no_stiction": 0.242,
-        "yamashita_pv:stiction": 0.043,
-        "horch_xcorr:stiction": 1.222,
-        "horch_xcorr:no_stiction": -0.537,
-        "area_ratio:stiction": 1.643,
-        "area_ratio:no_stiction": -1.586,
-        "curve_fit_index:stiction": 1.276,
-        "curve_fit_index:no_stiction": -0.433,
-        "op_curve_fit:stiction": 1.445,
-        "op_curve_fit:no_stiction": -0.747,
-        "level_curve_fit:stiction": 3.271,
-        "level_curve_fit:no_stiction": -1.936,
-        "level_kink_kurtosis:no_stiction": -0.686,
-        "stickslip_mv:stiction": 1.549,
-        "stickslip_mv:no_stiction": -1.18,
-        "stickslip:stiction": 1.468,
-        "stickslip_ramp:stiction": 1.433,
-        "model_slip_jump:stiction": 0.53,
-        "valve_stuck:stiction": 0.028,
-        "linear_relation:no_stiction": -0.812,
-        "sp_step_response:stiction": 0.59,
-        "model_witness:stiction": 0.96,
-        "model_witness:no_stiction": -0.719,
-        "oscillating": -0.565,
-        "swing": -0.39,
+        "bicoherence:no_stiction": -0.475,
+        "bicoherence_cubic:stiction": 1.445,
+        "yamashita_mv:stiction": 1.983,
+        "yamashita_pv:stiction": 0.03,
+        "horch_xcorr:stiction": 1.237,
+        "horch_xcorr:no_stiction": -0.51,
+        "area_ratio:stiction": 1.653,
+        "area_ratio:no_stiction": -1.575,
+        "curve_fit_index:stiction": 1.254,
+        "curve_fit_index:no_stiction": -0.456,
+        "op_curve_fit:stiction": 1.46,
+        "op_curve_fit:no_stiction": -0.738,
+        "level_curve_fit:stiction": 3.264,
+        "level_curve_fit:no_stiction": -1.938,
+        "level_kink_kurtosis:no_stiction": -0.687,
+        "stickslip_mv:stiction": 1.65,
+        "stickslip_mv:no_stiction": -1.007,
+        "stickslip:stiction": 1.475,
+        "stickslip_ramp:stiction": 1.447,
+        "model_slip_jump:stiction": 0.515,
+        "valve_stuck:stiction": 0.034,
+        "linear_relation:no_stiction": -0.788,
+        "sp_step_response:stiction": 0.614,
+        "model_witness:stiction": 0.952,
+        "model_witness:no_stiction": -0.699,
+        "oscillating": -0.574,
+        "swing": -0.395,
     },
     p_lo=0.35,
     p_hi=0.65,
-    fitted_on=("bench/calibrate_probability.py --class-weights (L2 1.0) on 770 development loops (338 sticky, "
-               "432 healthy): bench_isdb suites isdb, thesis, thesis_nomv, short, other, sweep_tuning, "
-               "sweep_sticky, sweep_sinus, dev_level and 24 loops a class of bench/dev_family.py; never the "
-               "test family"),
+    fitted_on=("bench/calibrate_probability.py --class-weights (L2 1.0, signs held) on 770 development loops "
+               "(338 sticky, 432 healthy): bench_isdb suites isdb, thesis, thesis_nomv, short, other, "
+               "sweep_tuning, sweep_sticky, sweep_sinus, dev_level and 24 loops a class of "
+               "bench/dev_family.py; never the test family"),
 )
