@@ -294,7 +294,8 @@ def decide(evidence: tuple[Evidence, ...], config: DiagnoseConfig, state: LoopSt
                                  (loops without a regular oscillation); level
                                  loops: n/a (and no ramp reading) where
                                  level_curve_fit finds PV sinusoidal
-    stickslip_mv         2       the valve position's own episodes (direct)
+    stickslip_mv         2       the valve position's own episodes (direct), those
+                                 in which it moved under half of OP's travel
     stickslip_ramp       2       one long clean OP ramp with PV frozen, then a
                                  jump: an ISA ramp test in the record (direct)
     model_slip_jump      1       the model check keeps a slip jump J > 0 (held-out
@@ -302,6 +303,12 @@ def decide(evidence: tuple[Evidence, ...], config: DiagnoseConfig, state: LoopSt
                                  proportional-dominant cycle (model_slip_vote)
     valve_stuck          2       the measured position never moves while OP
                                  travels and PV does not follow (rule 0)
+    model_witness        1       a Hammerstein model with a stiction valve
+                                 against a linear OP -> PV model on the split's
+                                 validation part: a clear gain with S above OP's
+                                 noise and 0.5 % says stiction; the linear model
+                                 predicting well with nothing to gain says no;
+                                 n/a on level loops and where OP hardly moves
     ===================  ======  ==================================================
 
     The verdict follows P(stiction) (:func:`engine.probability.stiction_probability`,
