@@ -294,7 +294,8 @@ def decide(evidence: tuple[Evidence, ...], config: DiagnoseConfig, state: LoopSt
                                  (loops without a regular oscillation); level
                                  loops: n/a (and no ramp reading) where
                                  level_curve_fit finds PV sinusoidal
-    stickslip_mv         2       the valve position's own episodes (direct)
+    stickslip_mv         2       the valve position's own episodes (direct), those
+                                 in which it moved under half of OP's travel
     stickslip_ramp       2       one long clean OP ramp with PV frozen, then a
                                  jump: an ISA ramp test in the record (direct)
     model_slip_jump      1       the model check keeps a slip jump J > 0 (held-out
@@ -302,6 +303,12 @@ def decide(evidence: tuple[Evidence, ...], config: DiagnoseConfig, state: LoopSt
                                  proportional-dominant cycle (model_slip_vote)
     valve_stuck          2       the measured position never moves while OP
                                  travels and PV does not follow (rule 0)
+    model_witness        1       a Hammerstein model with a stiction valve
+                                 against a linear OP -> PV model on the split's
+                                 validation part: a clear gain with S above OP's
+                                 noise and 0.5 % says stiction; the linear model
+                                 predicting well with nothing to gain says no;
+                                 n/a on level loops and where OP hardly moves
     ===================  ======  ==================================================
 
     The verdict follows P(stiction) (:func:`engine.probability.stiction_probability`,
@@ -515,6 +522,7 @@ class _Tests:
     ss_mv: StickSlipResult | None
     linear: Discrimination | None = None
     sp_steps: disc.StepReading | None = None
+    mv_held: int | None = None
 
     @property
     def pv_frozen(self) -> bool:
@@ -625,7 +633,9 @@ def _run_tests(loop: Loop, pv: np.ndarray, op: np.ndarray, e: np.ndarray, mv: np
     # the setpoint's steps read as bench tests (a recorded SP only; e = SP - PV)
     sp_steps = (_run(failures, "sp_step_response", disc.setpoint_step_response, op, pv, pv + e)
                 if loop.sp is not None and not (ss is not None and ss.pv_frozen) else None)
-    return _Tests(osc, oscillating, period, swing, bic, yam, quant, dres, ctrl_phase, ss, ss_mv, linear, sp_steps)
+    held = evi.mv_holds(op, mv, ss_mv, cfg) if ss_mv is not None and mv is not None else None
+    return _Tests(osc, oscillating, period, swing, bic, yam, quant, dres, ctrl_phase, ss, ss_mv, linear, sp_steps,
+                  held)
 
 
 def _evidence(t: _Tests, n: int, integrating: bool, quality: QualityReport | None,
@@ -640,7 +650,7 @@ def _evidence(t: _Tests, n: int, integrating: bool, quality: QualityReport | Non
     for k, d in t.dres.items():
         rows.append(evi.horch_evidence(d, cfg) if k == "horch_xcorr" else evi.shape_evidence(k, d))
     if t.ss_mv is not None:
-        rows.append(evi.stickslip_mv_evidence(t.ss_mv, cfg))
+        rows.append(evi.stickslip_mv_evidence(t.ss_mv, cfg, t.mv_held))
     if t.ss is not None and not t.pv_frozen:
         level_fit = t.dres.get("level_curve_fit")
         sine_pv = integrating and level_fit is not None and level_fit.says == "no_stiction"
@@ -784,6 +794,28 @@ def _size(loop: Loop, op: np.ndarray, pv: np.ndarray, e: np.ndarray, mv: np.ndar
     return S, S_source, None, vf
 
 
+def _witness(loop: Loop, op: np.ndarray, pv: np.ndarray, t: _Tests, hf: HammersteinFit | None,
+             cfg: DiagnoseConfig, split: Split, failures: dict[str, str]) -> disc.ModelWitness | None:
+    """The model-based witness (:func:`engine.discriminators.model_witness`) on
+    every loop whose PV is not frozen, reusing the loop's identification where
+    it ran (its OP travel decides whether it applies). Not on a level loop:
+    the identification's linear part is a lag, which cannot hold an
+    integrator (measured on bench_isdb --suite dev_level: the witness said
+    stiction for 39 of 96 healthy level loops and no for 29 of 128 sticky ones)."""
+    if t.pv_frozen:
+        return None
+    if loop.loop_type == "level":
+        return disc.ModelWitness("model_witness", float("nan"), (cfg.model_witness_max_gain_against,
+                                                                 cfg.model_witness_min_gain), "n/a",
+                                 "not read on a level loop: the Hammerstein identification's linear part is a "
+                                 "lag, which cannot hold the integrator (the model check fits one)")
+    return _run(failures, "model_witness", disc.model_witness, op, pv, loop.ts, split, hf,
+                min_gain=cfg.model_witness_min_gain, min_S_sigmas=cfg.model_witness_min_S_sigmas,
+                min_S=cfg.model_witness_min_S, min_travel_sigmas=cfg.model_witness_min_travel_sigmas,
+                linear_nrmse=cfg.model_witness_linear_nrmse,
+                max_gain_against=cfg.model_witness_max_gain_against)
+
+
 def _advice(loop: Loop, op: np.ndarray, pv: np.ndarray, sticky: bool, S: float, hf: HammersteinFit | None,
             mc: ModelCheck | None, pv_frozen: bool, cfg: DiagnoseConfig, split: Split,
             failures: dict[str, str], controller: PI | None = None, vf: ValveReading | None = None
@@ -833,8 +865,9 @@ def _valve_stuck(t: _Tests, op: np.ndarray, pv: np.ndarray, cfg: DiagnoseConfig,
     return row
 
 
-def _rebuilt(t: _Tests, loop: Loop, quality: QualityReport | None, mc: ModelCheck | None, op: np.ndarray,
-             pv: np.ndarray, base: DiagnoseConfig, cfg: DiagnoseConfig) -> tuple[Evidence, ...]:
+def _rebuilt(t: _Tests, loop: Loop, quality: QualityReport | None, mc: ModelCheck | None,
+             witness: disc.ModelWitness | None, op: np.ndarray, pv: np.ndarray, base: DiagnoseConfig,
+             cfg: DiagnoseConfig) -> tuple[Evidence, ...]:
     """The evidence table rebuilt from the tests' results under another config
     (for :func:`marginal`; only a level loop's stick-slip detector is re-run, where
     its settings moved)."""
@@ -846,7 +879,9 @@ def _rebuilt(t: _Tests, loop: Loop, quality: QualityReport | None, mc: ModelChec
         t = replace(t, ss=_stickslip(op, pv, t.oscillating, cycle, True, cfg, {}))
     ev = _evidence(t, loop.n, integrating, quality, cfg)
     slip = evi.model_slip_evidence(mc, ctrl_phase=t.ctrl_phase, cfg=cfg) if mc is not None else None
-    return tuple(ev + [x for x in (slip, _valve_stuck(t, op, pv, cfg, [])) if x is not None])
+    wrow = evi.model_witness_evidence(witness, cfg) if witness is not None else None
+    return tuple(evi.silence_linear(ev + [x for x in (slip, wrow, _valve_stuck(t, op, pv, cfg, []))
+                                          if x is not None]))
 
 
 def _unusable(loop: Loop, quality: QualityReport | None, op: np.ndarray, pv: np.ndarray, n_finite: int,
@@ -961,12 +996,20 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None, *, controller: PI
     if mc is not None and not np.isfinite(S) and np.isfinite(mc.S) and mc.S > 0:
         S, S_source = float(mc.S), "model_check"
     slip = evi.model_slip_evidence(mc, ctrl_phase=t.ctrl_phase, cfg=cfg) if mc is not None else None
-    ev += [x for x in (slip, _valve_stuck(t, op, pv, cfg, warnings)) if x is not None]
+    witness = _witness(loop, op, pv, t, hf, cfg, split, failures)
+    if (witness is not None and witness.says == "stiction" and not (np.isfinite(S) and S > 0)
+            and witness.fit is not None):
+        # the witness's identification measured the band (issue 17: its S a size);
+        # a model check started from no band (S 0) measured none
+        S, S_source, hf = float(witness.S), "identification", witness.fit
+    wrow = evi.model_witness_evidence(witness, cfg) if witness is not None else None
+    ev += [x for x in (slip, wrow, _valve_stuck(t, op, pv, cfg, warnings)) if x is not None]
     ev = evi.silence_linear(ev)
 
     state = LoopState(t.oscillating, t.pv_frozen, t.swing, failures.get("oscillation", ""))
     dec = decide(tuple(ev), cfg, state)
-    margin = marginal(tuple(ev), cfg, state, rebuild=lambda c: _rebuilt(t, loop, quality, mc, op, pv, cfg, c))
+    margin = marginal(tuple(ev), cfg, state,
+                      rebuild=lambda c: _rebuilt(t, loop, quality, mc, witness, op, pv, cfg, c))
     J, J_source, comp = _advice(loop, op, pv, dec.verdict == "stiction", S, hf, mc, t.pv_frozen, cfg, split, failures,
                                 controller, vf)
     cause = STUCK_CAUSE if t.pv_frozen else _cause(dec.verdict, t.oscillating, mc, t.ctrl_phase, cfg)

@@ -9,11 +9,13 @@ horch_evidence          -- Horch 1999's OP-PV cross-correlation
 shape_evidence          -- area_ratio, curve_fit_index, op_curve_fit, level_curve_fit,
                            level_kink_kurtosis (the discriminators' own votes)
 stickslip_mv_evidence   -- stuck-then-slip episodes of the measured valve position
+mv_holds                -- of those, the episodes in which the position really held while OP moved
 stickslip_evidence      -- stuck-then-slip episodes on PV (or a level loop's dPV/dt)
 stickslip_ramp_evidence -- one long clean OP ramp with PV frozen, then a jump
 model_slip_evidence     -- the model check's slip-jump finding
 valve_stuck_evidence    -- the measured position never moves while OP travels
 linear_relation_evidence -- OP and the error one in-phase linear relation: a witness against
+model_witness_evidence  -- a Hammerstein model with a stiction valve against a linear one, held out
 silence_linear          -- the readings that need PV to hold while OP travels n/a there
 silence_saturated       -- shape tests' stiction votes n/a where OP sits at a limit
 
@@ -44,6 +46,8 @@ __all__ = [
     "bicoherence_evidence",
     "horch_evidence",
     "linear_relation_evidence",
+    "model_witness_evidence",
+    "mv_holds",
     "silence_linear",
     "model_slip_evidence",
     "shape_evidence",
@@ -229,6 +233,41 @@ class DiagnoseConfig:
     linear_relation_weight : float
         Weight of its "no_stiction" vote (one test's; it also silences
         :data:`HOLD_TESTS`, which is where its strength lies).
+    mv_hold_share : float
+        A valve-position episode is a hold only where the position moved less
+        than this share of OP's travel over the stuck phase (a healthy valve's
+        position follows OP; measured on the development family,
+        bench/dev_family.py: healthy class-bh loops had "holds" of +-0.06-0.11 %
+        while OP moved 0.09-0.19 %, sticky loops' positions held within
+        +-0.01-0.4 % while OP moved 0.9-6.5 %; half is set with the rule).
+    model_witness_min_gain : float
+        The model-based witness (:func:`engine.discriminators.model_witness`,
+        issue 17 deliverable 1) says stiction where the Hammerstein model with a
+        stiction valve cuts the linear OP -> PV model's validation RMS error by
+        this share. Set with the rule (a tenth: well above the few per cent an
+        extra parameter pair buys on held-out data); weighed by the calibrated
+        probability (bench/calibrate_probability.py), which fits its coefficient.
+    model_witness_min_S_sigmas : float
+        ... and its fitted S reaches this many of OP's noise standard deviations
+        (a band within OP's own +-3 sigma chatter is what noise alone fits; set
+        with the rule).
+    model_witness_min_S : float
+        ... and at least this band, % of span: the EnTech (1998) control-valve
+        dynamic specification's resolution, 0.5 %; a valve within it is no
+        fault to report (measured on the development family, bench/dev_family.py:
+        it removes healthy setpoint-step loops fitted S 0.05-0.24 %; every sticky
+        loop the witness found had S >= 1.2 %).
+    model_witness_min_travel_sigmas : float
+        OP's travel (1st-99th percentile of the fit part) in noise standard
+        deviations below which the witness is n/a: a valve never driven through a
+        band cannot be told from a linear one (set with the rule).
+    model_witness_linear_nrmse, model_witness_max_gain_against : float
+        The witness says no_stiction where the linear model predicts the
+        validation PV to this NRMSE and the stiction valve gains at most the
+        second figure: OP and PV one linear dynamic relation (issue 17
+        deliverable 2; set with the rule).
+    model_witness_weight : float
+        Weight of its votes in the rule-based score (one test's).
     refine_min_j_ratio : float
         The Hammerstein identification (run for every oscillating loop, or one
         with stuck-then-slip episodes) replaces the ellipse/cluster S only
@@ -282,6 +321,14 @@ class DiagnoseConfig:
     band_around_fundamental: tuple[float, float] = (0.5, 2.0)
     linear_relation_threshold: float = 0.95
     linear_relation_weight: float = 1.0
+    mv_hold_share: float = 0.5
+    model_witness_min_gain: float = 0.1
+    model_witness_min_S_sigmas: float = 6.0
+    model_witness_min_S: float = 0.5
+    model_witness_min_travel_sigmas: float = 10.0
+    model_witness_linear_nrmse: float = 0.5
+    model_witness_max_gain_against: float = 0.02
+    model_witness_weight: float = 1.0
     refine_min_j_ratio: float = 0.2
     model_check: bool = True
     compensation: bool = True
@@ -408,16 +455,39 @@ def shape_evidence(test: str, d: Discrimination) -> Evidence:
     return _vote(test, d.says, d.value, d.threshold[1], 1.0, d.reason)
 
 
-def stickslip_mv_evidence(ss_mv: StickSlipResult, cfg: DiagnoseConfig) -> Evidence:
-    """Episodes of the measured valve position: a direct observation of the valve."""
-    if ss_mv.count >= cfg.min_episodes:
+def mv_holds(op: np.ndarray, mv: np.ndarray, ss_mv: StickSlipResult, cfg: DiagnoseConfig) -> int:
+    """Valve-position episodes in which the valve really held: its position moved
+    less than ``mv_hold_share`` of OP's travel over the stuck phase (ends averaged
+    over a fifth of the phase). MV and OP are both % of span and a healthy valve's
+    position follows OP, so a "hold" within MV's band while OP moves little more
+    than that band is the band, not the valve."""
+    held = 0
+    for ep in ss_mv.episodes:
+        k = max(1, (ep.stop - ep.start + 1) // 5)
+        d_mv = float(np.mean(mv[ep.stop - k + 1:ep.stop + 1]) - np.mean(mv[ep.start:ep.start + k]))
+        d_op = float(np.mean(op[ep.stop - k + 1:ep.stop + 1]) - np.mean(op[ep.start:ep.start + k]))
+        held += bool(abs(d_op) > 0 and abs(d_mv) <= cfg.mv_hold_share * abs(d_op))
+    return held
+
+
+def stickslip_mv_evidence(ss_mv: StickSlipResult, cfg: DiagnoseConfig, held: int | None = None) -> Evidence:
+    """Episodes of the measured valve position: a direct observation of the valve.
+
+    ``held``: the episodes in which the position moved under ``mv_hold_share``
+    of OP's travel (:func:`mv_holds`; all of them where not given)."""
+    held = ss_mv.count if held is None else held
+    why = "valve position: " + ss_mv.reason
+    if ss_mv.count >= cfg.min_episodes and held >= cfg.min_episodes:
         says = "stiction"
+    elif ss_mv.count >= cfg.min_episodes:
+        says = "n/a"
+        why += (f"; but in only {held} of them did the position move under {cfg.mv_hold_share:.0%} of OP's "
+                "travel: it followed OP within its own band, no hold")
     elif ss_mv.count == 0 and not ss_mv.pv_frozen and ss_mv.op_travel_total > 0:
         says = "no_stiction"
     else:
         says = "n/a"
-    return _vote("stickslip_mv", says, ss_mv.count, cfg.min_episodes, cfg.direct_weight,
-                 "valve position: " + ss_mv.reason)
+    return _vote("stickslip_mv", says, held, cfg.min_episodes, cfg.direct_weight, why)
 
 
 def _stuck_samples(episodes: Iterable[Episode]) -> int:
@@ -561,3 +631,11 @@ def silence_linear(evidence: list[Evidence]) -> list[Evidence]:
     return [replace(x, says="n/a", reason=x.reason + note)
             if x.test in HOLD_TESTS and x.says == "stiction" and "op-mv" not in x.reason else x
             for x in evidence]
+
+
+def model_witness_evidence(d: Discrimination, cfg: DiagnoseConfig) -> Evidence:
+    """A linear OP -> PV model against a Hammerstein model with a stiction valve
+    (S, J free), on the split's validation part: a clear gain with S above OP's
+    noise says stiction (its S a size); the linear model predicting held-out PV
+    well with nothing to gain says no (:func:`engine.discriminators.model_witness`)."""
+    return _vote("model_witness", d.says, d.value, d.threshold[1], cfg.model_witness_weight, d.reason)
