@@ -93,7 +93,10 @@ def _run(loop, row: Row) -> Row:
     row.mv = "with MV" if loop.mv is not None else "no MV"
     mc = d.model_check
     if mc is not None and mc.findings:
-        row.top = (mc.findings[0].cause, float(mc.findings[0].gain))
+        # the top finding by the gain it is chosen by (the validation part's, as
+        # diagnose's cause): findings are listed by test gain, which must not choose
+        top = max(mc.findings, key=lambda f: f.gain_validation)
+        row.top = (top.cause, float(top.gain))
         row.n_findings = len(mc.findings)
     p = getattr(d, "probability", None)
     row.probability = None if p is None else float(p)
