@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from engine.errors import InputError, InsufficientData
-from engine.series import detrend, fill_gaps
+from engine.series import detrend, fill_gaps, welch_spectra
 
 __all__ = [
     "Discrimination",
@@ -891,8 +891,6 @@ def linear_relation(
     >>> linear_relation(50 - 2.0 * pv, -pv).says
     'no_stiction'
     """
-    from scipy.signal import csd, welch  # only this test needs scipy.signal here
-
     x = _clean("op", op)
     y = _clean("error", error)
     if x.size != y.size:
@@ -926,9 +924,7 @@ def linear_relation(
     cyc = 4.0 * period_samples if period_samples is not None and np.isfinite(period_samples) else 256.0
     nperseg = int(min(max(256.0, cyc), max(64, n // 8)))
     nperseg = min(nperseg, n)
-    _, pxy = csd(x, y, nperseg=nperseg)
-    _, pxx = welch(x, nperseg=nperseg)
-    _, pyy = welch(y, nperseg=nperseg)
+    _, pxx, pyy, pxy = welch_spectra(x, y, nperseg=nperseg)  # scipy's csd / welch numbers, vectorised
     order = np.argsort(pyy)[::-1]
     keep = order[: int(np.searchsorted(np.cumsum(pyy[order]) / pyy.sum(), power_share)) + 1]
     den = pxx[keep] * pyy[keep]

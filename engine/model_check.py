@@ -78,7 +78,7 @@ from engine.linear_fit import (
     simulate_linear,
     tau_grid,
 )
-from engine.series import dominant_period, fill_gaps, peak_frequency
+from engine.series import dominant_period, fill_gaps, peak_frequency, welch_spectra
 from engine.split import Split, make_split
 from engine.types import Loop
 
@@ -676,7 +676,7 @@ def _spectrum(r: np.ndarray, ts: float,
     x = signal.detrend(x)
     seg = cfg.welch_segment
     nper = int(min(x.size, seg if x.size >= 2 * seg else x.size))
-    f, p = signal.welch(x, fs=1.0, nperseg=nper, detrend="constant")
+    f, p = welch_spectra(x, nperseg=nper)  # scipy.signal.welch's numbers, vectorised
     ok = f > 0
     f, p = f[ok], p[ok]
     if p.size < 3 or not np.any(p > 0):

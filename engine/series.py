@@ -13,6 +13,7 @@ periodogram      -- Hann-windowed periodogram |FFT(w x)|^2, optionally zero-padd
 spectrum_peak    -- frequency of the largest ordinate of a spectrum inside an open band
 peak_frequency   -- periodogram peak of a series inside a band (cycles per sample)
 dominant_period  -- the cycle's period in samples from the periodogram (NaN if none)
+welch_spectra    -- Welch's auto (and cross) spectral densities, scipy.signal.welch / csd's numbers
 
 The oscillation detector's ACF zero-crossing period (engine.oscillation,
 Thornhill et al. 2003) is the reference for whether a loop oscillates; the
@@ -33,6 +34,7 @@ __all__ = [
     "peak_frequency",
     "periodogram",
     "spectrum_peak",
+    "welch_spectra",
 ]
 
 #: Fewest samples for which :func:`dominant_period` returns a period: below
@@ -208,3 +210,51 @@ def dominant_period(x: np.ndarray) -> float:
         return float("nan")
     f = spectrum_peak(*periodogram(a), (PERIOD_BAND_CYCLES / a.size, PERIOD_BAND_HI))
     return 1.0 / f if np.isfinite(f) else float("nan")
+
+
+def welch_spectra(x: np.ndarray, y: np.ndarray | None = None, *, nperseg: int = 256
+                  ) -> tuple[np.ndarray, ...]:
+    """Welch's spectral densities (Welch 1967): ``(f, Pxx)``, or ``(f, Pxx, Pyy, Pxy)`` with ``y``.
+
+    The numbers of ``scipy.signal.welch(x, nperseg=nperseg)`` and
+    ``scipy.signal.csd(x, y, nperseg=nperseg)`` bit for bit (periodic Hann window,
+    half-overlapping segments, each segment's mean removed, density scaling, fs = 1,
+    one-sided, mean over segments), with ``nperseg`` clipped to the record's length.
+    scipy (1.17) transforms the segments one by one in Python, about 0.3 ms each:
+    on a day at 1 s with 256-sample segments that is 675 segments per series. Here
+    all segments go through one FFT call, and with ``y`` the two series' transforms
+    are shared by the three spectra (scipy computes four).
+    """
+    from scipy import fft as _fft
+    from scipy.signal import ShortTimeFFT, get_window
+
+    a = np.asarray(x, dtype=float)
+    n = a.size
+    m = min(int(nperseg), n)
+    noverlap = m // 2
+    # the same window object as scipy.signal.csd builds, so the scaled window is identical
+    sft = ShortTimeFFT(get_window("hann_periodic", m), m - noverlap, 1.0, fft_mode="onesided", mfft=m,
+                       scale_to="psd", phase_shift=None)
+    hop = sft.hop
+    k = (n - noverlap) // hop  # segments, as csd's p1 (none sticks out past the end)
+
+    def stft(b: np.ndarray) -> np.ndarray:
+        seg = np.lib.stride_tricks.sliding_window_view(b, m)[: (k - 1) * hop + 1: hop]
+        seg = seg - np.mean(seg, axis=-1, keepdims=True)
+        spec: np.ndarray = _fft.rfft(seg * sft.win, n=m, axis=-1)
+        return spec
+
+    def average(P: np.ndarray) -> np.ndarray:
+        # one-sided: every bin but DC (and Nyquist for even m) doubled; then the mean over
+        # segments along a contiguous axis, the (frequency, segment) layout scipy reduces
+        P[..., 1: -1 if m % 2 == 0 else None] *= 2
+        P = np.ascontiguousarray(P.T)
+        out: np.ndarray = P.mean(axis=-1) if P.shape[-1] > 1 else P[..., 0]
+        return out
+
+    Sx = stft(a)
+    pxx = average(Sx.real ** 2 + Sx.imag ** 2)
+    if y is None:
+        return sft.f, pxx
+    Sy = stft(np.asarray(y, dtype=float))
+    return sft.f, pxx, average(Sy.real ** 2 + Sy.imag ** 2), average(Sy * Sx.conj())

@@ -15,6 +15,7 @@ from engine.series import (
     peak_frequency,
     periodogram,
     spectrum_peak,
+    welch_spectra,
 )
 
 NAN = float("nan")
@@ -134,3 +135,28 @@ def test_dominant_period_is_scale_and_offset_free(period, amp, offset):
     t = np.arange(2000)
     x = np.sin(2 * np.pi * t / period)
     assert dominant_period(amp * x + offset) == pytest.approx(dominant_period(x), rel=1e-9)
+
+
+@pytest.mark.parametrize(("n", "nperseg"), [(86400, 256), (20000, 1024), (5001, 337), (3000, 4000), (700, 699)])
+def test_welch_spectra_are_scipys_numbers_bit_for_bit(n, nperseg):
+    # the reference is scipy.signal.welch / csd themselves; a shared cycle is hidden in
+    # both series so the cross spectrum has a peak the estimate must carry exactly
+    import warnings
+
+    from scipy import signal
+
+    rng = np.random.default_rng(n)
+    t = np.arange(n)
+    x = np.cumsum(rng.normal(size=n)) * 0.1 + np.sin(2 * np.pi * t / 97.0) + 5.0
+    y = rng.normal(size=n) + 0.7 * np.sin(2 * np.pi * t / 97.0 + 0.4)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # nperseg > n: scipy warns and uses n, as welch_spectra does
+        f0, pxx = signal.welch(x, nperseg=nperseg)
+        _, pyy = signal.welch(y, nperseg=nperseg)
+        _, pxy = signal.csd(x, y, nperseg=nperseg)
+    f, qxx, qyy, qxy = welch_spectra(x, y, nperseg=nperseg)
+    for a, b in ((f0, f), (pxx, qxx), (pyy, qyy), (pxy, qxy)):
+        assert a.dtype == b.dtype and np.array_equal(a, b)
+    g, q = welch_spectra(x, nperseg=nperseg)
+    assert np.array_equal(g, f0) and np.array_equal(q, pxx)
+    assert abs(f[np.argmax(np.abs(qxy))] - 1 / 97.0) < 1.5 / min(nperseg, n)
