@@ -7,7 +7,16 @@ so that ``loopscope --help`` stays fast (heavy imports happen per command).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+
+# Every command analyses one loop per worker process, and the workers fill the cores: a BLAS
+# thread pool per process (OpenBLAS starts one thread per core) only oversubscribes them. Set
+# before anything imports numpy (a user's own setting wins). Measured (issue 19, loaded 2-core
+# machine): bench_pipeline's five 20,000-sample loops cost 2 to 3 times the CPU with two BLAS
+# threads than with one; `loopscope analyze` of 6 bench_cli files 5.6-7.0 s CPU vs 4.1-4.3 s.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 
 def _parser() -> argparse.ArgumentParser:
