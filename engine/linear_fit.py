@@ -182,15 +182,26 @@ def _gram(F, Z, y, d, nb, lo, hi, stride=1):
     r = np.empty(q)
     r[q - 1] = 1.0
     yy = 0.0
+    one = m == 1
+    u0 = F[0]
     for t in range(lo, hi, stride):
-        _regressors(F, Z, t, d, nb, r)
+        if one:
+            # the row of _regressors for one valve column, written in place (faster)
+            for j in range(nb):
+                tt = t - d - j
+                r[j] = u0[tt if tt >= 0 else 0]
+            for i in range(p):
+                r[nb + i] = Z[i, t]
+        else:
+            _regressors(F, Z, t, d, nb, r)
         yt = y[t]
         if yt != yt:  # NaN: a gap in PV carries no information
             continue
         for u in range(q):
-            b[u] += r[u] * yt
+            ru = r[u]
+            b[u] += ru * yt
             for v in range(u, q):
-                G[u, v] += r[u] * r[v]
+                G[u, v] += ru * r[v]
         yy += yt * yt
     for u in range(q):
         for v in range(u):
@@ -204,6 +215,20 @@ def _design_apply(F, Z, coef, d, nb):
     q = F.shape[0] * nb + Z.shape[0]
     n = F.shape[1]
     out = np.empty(n)
+    if F.shape[0] == 1:
+        # one valve column (every caller but a multi-input fit): the same sums in the same
+        # order, read straight from F and Z (no row buffer), about twice as fast
+        u = F[0]
+        p = Z.shape[0]
+        for t in range(n):
+            acc = 0.0
+            for j in range(nb):
+                tt = t - d - j
+                acc += coef[j] * u[tt if tt >= 0 else 0]
+            for i in range(p):
+                acc += coef[nb + i] * Z[i, t]
+            out[t] = acc + coef[q]
+        return out
     r = np.empty(q)
     for t in range(n):
         _regressors(F, Z, t, d, nb, r)
