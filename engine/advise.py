@@ -750,21 +750,31 @@ def stability_check(process: DiscreteProcess, controller: PI, *, mismatch: float
     -------
     StabilityCheck
     """
+    # each gain's roots once (the nominal gain is asked for up to four times; a long dead
+    # time makes the characteristic polynomial, and its companion eigenproblem, large)
+    radii: dict[float, float] = {}
+
+    def radius(g: float) -> float:
+        g = float(g)
+        if g not in radii:
+            radii[g] = _radius(process, controller, g)
+        return radii[g]
+
     gs = np.linspace(1.0 - mismatch, 1.0 + mismatch, 7)
-    stable_lin = all(_radius(process, controller, g) < 1.0 for g in gs)
+    stable_lin = all(radius(g) < 1.0 for g in gs)
     gm = float("inf")
     for g in np.geomspace(1.0, 100.0, 60):
-        if _radius(process, controller, g) >= 1.0:
+        if radius(g) >= 1.0:
             gm = float(g)
             break
-    if _radius(process, controller, 1.0) >= 1.0:
+    if radius(1.0) >= 1.0:
         gm = 0.0
         for g in np.geomspace(1.0, 0.01, 60):
-            if _radius(process, controller, g) < 1.0:
+            if radius(g) < 1.0:
                 gm = float(g)
                 break
     return StabilityCheck(stable=bool(stable_lin and bounded), gain_margin=gm,
-                          spectral_radius=_radius(process, controller, 1.0), mismatch=float(mismatch),
+                          spectral_radius=radius(1.0), mismatch=float(mismatch),
                           bounded=bool(bounded))
 
 

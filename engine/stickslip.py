@@ -376,7 +376,8 @@ def _find_at_scale(u: np.ndarray, y: np.ndarray, cfg: StickSlipConfig,
 
     ys = np.convolve(y, np.ones(3) / 3.0, mode="same")
     ys[0], ys[-1] = y[0], y[-1]
-    sigma = _step_noise(y) / np.sqrt(2.0) / np.sqrt(3.0)  # sample noise, after 3-sample mean
+    y_step = _step_noise(y)  # two medians over the record: once
+    sigma = y_step / np.sqrt(2.0) / np.sqrt(3.0)  # sample noise, after 3-sample mean
     q = _quantum(y)
     lo, hi = np.quantile(ys, [0.01, 0.99])
     band = max(cfg.hold_sigmas * sigma, q, cfg.range_fraction * float(hi - lo),
@@ -385,7 +386,7 @@ def _find_at_scale(u: np.ndarray, y: np.ndarray, cfg: StickSlipConfig,
     # PV only noise while OP ramps cleanly over the whole record: the valve
     # does not move PV (or the instrument is dead).
     # (Samples with OP pinned at a limit are left out: there OP cannot travel.)
-    sigma_raw = _step_noise(y) / np.sqrt(3.0)
+    sigma_raw = y_step / np.sqrt(3.0)
     lo_u, hi_u = float(u.min()), float(u.max())
     pinned = np.zeros(n, dtype=bool)
     for lim in (lo_u, hi_u):
@@ -471,7 +472,9 @@ def _find_at_scale(u: np.ndarray, y: np.ndarray, cfg: StickSlipConfig,
     keep = np.nonzero(cand)[0][direction == gain_sign]
     n_cand = int(cand.sum())
     consistency = keep.size / n_cand
-    eps = tuple(Episode(int(s0[i]), int(e0[i]), float(travel[i]), float(jump[i])) for i in keep)
+    # python scalars in one conversion per column (a day's record holds thousands of episodes)
+    eps = tuple(Episode(*row) for row in zip(s0[keep].astype(np.int64).tolist(), e0[keep].astype(np.int64).tolist(),
+                                             travel[keep].astype(float).tolist(), jump[keep].astype(float).tolist()))
     S = float(np.median(np.abs(travel[keep]))) if keep.size else float("nan")
     reason = (f"{len(eps)} stuck-then-slip episode(s): PV held within +-{band:.3g} while OP "
               f"travelled a median {S:.3g} %, then jumped")
