@@ -297,6 +297,10 @@ def _valve_paths(op, S, J, dS, n_ref, init=0, kid=KERNEL_CHOUDHURY):
                 _valves.valve_step(kid, p, state, x0 + init * L * r / PREROLL_STEPS)
             y = _valves.valve_step(kid, p, state, op[0])
         out[i, 0] = y
+        if dS[i] == 0.0 and kid == KERNEL_CHOUDHURY:
+            # a constant band: the whole path in one register-held run (same numbers)
+            _valves._choudhury_run(p, state, op, out[i], 1)
+            continue
         for t in range(1, n):
             if dS[i] != 0.0:
                 s = S[i] + dS[i] * (t / n_ref - 0.5)

@@ -178,6 +178,51 @@ def _choudhury_step(p, s, u):
     return s[0]
 
 
+@numba.njit(cache=_CACHE)
+def _choudhury_run(p, s, u, out, t0):
+    """:func:`_choudhury_step` over ``u[t0:]`` into ``out[t0:]``, the state kept in locals.
+
+    The same arithmetic in the same order as one step per sample; the state row
+    ``s`` is read once and written back at the end. Holding the six state values in
+    registers instead of the row makes a long record's open-loop path about three
+    times faster (identification and the model check run thousands of them).
+    """
+    S = p[0]
+    J = p[1]
+    y = s[0]
+    xp = s[1]
+    sg_old = s[2]
+    stuck = s[3]
+    xss = s[4]
+    dlast = s[5]
+    for t in range(t0, u.shape[0]):
+        x = _clip(u[t])
+        sgn = _sign(x - xp)
+        if sgn != sg_old:
+            if stuck == 0.0:
+                stuck = 1.0
+                xss = xp
+                dlast = sg_old
+        elif stuck == 1.0:
+            dev = x - xss
+            thr = S if (dlast != 0.0 and dev * dlast < 0.0) else J
+            if abs(dev) > thr:
+                stuck = 0.0
+                y = _clip(x - _sign(dev) * (S - J) / 2.0)
+                sgn = _sign(dev)
+        else:
+            y = _clip(x - sgn * (S - J) / 2.0)
+        xp = x
+        sg_old = sgn
+        out[t] = y
+    s[0] = y
+    s[1] = xp
+    s[2] = sg_old
+    s[3] = stuck
+    s[4] = xss
+    s[5] = dlast
+
+
 # --- Kano et al. 2004 -------------------------------------------------------
 # state: [y, u_prev, du_prev, stp, u_S, d]
 # stp = 1 resting, 0 moving; u_S the input when the valve last came to rest;
@@ -473,8 +518,7 @@ def _response_kernel(kid, params, op, mv0):
         # the model branch sits outside the time loop so each loop is one
         # straight-line kernel the compiler can optimise
         if kid == KERNEL_CHOUDHURY:
-            for j in range(1, n):
-                out[i, j] = _choudhury_step(p, state, u[j])
+            _choudhury_run(p, state, u, out[i], 1)
         elif kid == KERNEL_KANO:
             for j in range(1, n):
                 out[i, j] = _kano_step(p, state, u[j])

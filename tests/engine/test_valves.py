@@ -341,3 +341,28 @@ def test_bad_input_series_raise_input_error(op, mv0):
 def test_mismatched_candidate_rows_raise_input_error():
     with pytest.raises(InputError, match="rows"):
         Choudhury(S=np.ones(3), J=0.5).response(np.ones((2, 10)))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_choudhury_paths_equal_one_valve_step_per_sample(seed):
+    # the register-held run of the Choudhury kernel (Choudhury.response, the identification's
+    # valve paths) must give engine.valves.valve_step's positions exactly, sample by sample,
+    # on noisy OP that sticks and slips, saturates at the span and repeats values
+    from engine.identify import _valve_paths
+    from engine.valves import KERNEL_CHOUDHURY, valve_init, valve_step
+
+    rng = np.random.default_rng(seed)
+    n = 3000
+    op = 50 + np.cumsum(rng.normal(0, 0.6, n)) + 8 * np.sin(np.arange(n) / 40)
+    op = np.round(op, 1) if seed % 2 else op
+    op[200:260] = op[199]  # OP at rest: the slope's sign 0
+    S, J = 1.0 + seed, 0.4 * seed
+    ref = np.empty(n)
+    p, st = np.array([S, J]), np.zeros(8)
+    ref[0] = valve_init(KERNEL_CHOUDHURY, p, st, op[0])
+    for t in range(1, n):
+        ref[t] = valve_step(KERNEL_CHOUDHURY, p, st, op[t])
+    assert np.ptp(ref) > 0 and np.mean(np.diff(ref) == 0) > 0.2  # it moves and it sticks
+    assert np.array_equal(np.asarray(Choudhury(S, J).response(op)).ravel(), ref)
+    paths = _valve_paths(op, np.array([S]), np.array([J]), np.zeros(1), float(n - 1), 0, KERNEL_CHOUDHURY)
+    assert np.array_equal(paths[0], ref)
