@@ -399,7 +399,8 @@ def _dominant_frequency(a: np.ndarray, alpha: float = 1e-3) -> tuple[float, bool
     m_c = np.maximum(1.0, m[centres] / 1.94)
     w_c = np.maximum(2.0, 0.6 * wc / 1.94)
     from scipy import stats as _stats
-    crit_c = _stats.f(2.0 * m_c, 2.0 * w_c).isf(alpha / n_indep)
+    # the distribution's own isf (a frozen distribution rebuilds its docstrings: ~1 ms a call)
+    crit_c = _stats.f.isf(alpha / n_indep, 2.0 * m_c, 2.0 * w_c)
     crit = np.interp(np.log(sel), np.log(centres), crit_c)
     score = prom / crit
     j = int(np.argmax(score))
