@@ -139,11 +139,32 @@ def lowpass_bank(X, a):
     out = np.empty((p, k, n))
     for ia in range(p):
         aa = a[ia]
-        for i in range(k):
-            y = X[i, 0]
+        b = 1.0 - aa
+        # four candidates side by side: four independent recursions per sample keep the
+        # FPU busy where one waits on its own previous output (same arithmetic per filter)
+        i = 0
+        while i + 4 <= k:
+            x0, x1, x2, x3 = X[i], X[i + 1], X[i + 2], X[i + 3]
+            o0, o1, o2, o3 = out[ia, i], out[ia, i + 1], out[ia, i + 2], out[ia, i + 3]
+            y0, y1, y2, y3 = x0[0], x1[0], x2[0], x3[0]
             for t in range(n):
-                y = aa * y + (1.0 - aa) * X[i, t]
-                out[ia, i, t] = y
+                y0 = aa * y0 + b * x0[t]
+                y1 = aa * y1 + b * x1[t]
+                y2 = aa * y2 + b * x2[t]
+                y3 = aa * y3 + b * x3[t]
+                o0[t] = y0
+                o1[t] = y1
+                o2[t] = y2
+                o3[t] = y3
+            i += 4
+        while i < k:
+            x0 = X[i]
+            o0 = out[ia, i]
+            y = x0[0]
+            for t in range(n):
+                y = aa * y + b * x0[t]
+                o0[t] = y
+            i += 1
     return out
 
 
