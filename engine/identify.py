@@ -310,6 +310,53 @@ def _valve_paths(op, S, J, dS, n_ref, init=0, kid=KERNEL_CHOUDHURY):
 
 
 @numba.njit(cache=True)
+def _merge_choudhury(op, p, st, ref, lim):
+    """:func:`_merge_sample` for a constant-band Choudhury valve, the same answer faster.
+
+    The reference's state is recorded once per sample (stepped with its six values in
+    locals, as ``engine.valves._choudhury_run``), then each alternative valve is stepped
+    alone against the record: its first sample of agreement t_j is the one the joint loop
+    finds, and the answer is the largest t_j (``lim`` if one never agrees).
+    """
+    if lim <= 0:
+        return lim
+    S = p[0]
+    J = p[1]
+    R = np.empty((lim, 6))
+    for u in range(6):
+        R[0, u] = ref[u]
+    y, xp, sg_old, stuck, xss, dlast = ref[0], ref[1], ref[2], ref[3], ref[4], ref[5]
+    for t in range(1, lim):
+        y, xp, sg_old, stuck, xss, dlast = _valves._choudhury_next(S, J, op[t], y, xp, sg_old, stuck, xss,
+                                                                   dlast)
+        R[t, 0] = y
+        R[t, 1] = xp
+        R[t, 2] = sg_old
+        R[t, 3] = stuck
+        R[t, 4] = xss
+        R[t, 5] = dlast
+    worst = 0
+    for j in range(st.shape[0]):
+        if st[j, 6] != ref[6] or st[j, 7] != ref[7]:
+            return lim  # not a Choudhury state row: never equal
+        y, xp, sg_old, stuck, xss, dlast = st[j, 0], st[j, 1], st[j, 2], st[j, 3], st[j, 4], st[j, 5]
+        found = -1
+        for t in range(lim):
+            if t > 0:
+                y, xp, sg_old, stuck, xss, dlast = _valves._choudhury_next(S, J, op[t], y, xp, sg_old, stuck,
+                                                                           xss, dlast)
+            if (y == R[t, 0] and xp == R[t, 1] and sg_old == R[t, 2] and stuck == R[t, 3]
+                    and xss == R[t, 4] and dlast == R[t, 5]):
+                found = t
+                break
+        if found < 0:
+            return lim
+        if found > worst:
+            worst = found
+    return worst
+
+
+@numba.njit(cache=True)
 def _merge_sample(op, S, J, dS, n_ref, starts, lengths, lim, kid=KERNEL_CHOUDHURY):
     """First sample from which valves started in other states run as the reference.
 
@@ -331,6 +378,8 @@ def _merge_sample(op, S, J, dS, n_ref, starts, lengths, lim, kid=KERNEL_CHOUDHUR
         _valves.valve_init(kid, p, st[j], starts[j, 0])
         for r in range(1, lengths[j]):
             _valves.valve_step(kid, p, st[j], starts[j, r])
+    if kid == KERNEL_CHOUDHURY and dS == 0.0:
+        return _merge_choudhury(op, p, st, ref, lim)
     n_live = a
     for t in range(lim):
         if t > 0:
@@ -361,6 +410,7 @@ def _merge_sample(op, S, J, dS, n_ref, starts, lengths, lim, kid=KERNEL_CHOUDHUR
 # does for its closed loop)
 _cache_depends_on(_valve_paths, _valves)
 _cache_depends_on(_merge_sample, _valves)
+_cache_depends_on(_merge_choudhury, _valves)
 _cache_depends_on(_set_band, _valves)
 
 

@@ -179,6 +179,28 @@ def _choudhury_step(p, s, u):
 
 
 @numba.njit(cache=_CACHE)
+def _choudhury_next(S, J, u, y, xp, sg_old, stuck, xss, dlast):
+    """:func:`_choudhury_step` on a state held in six values: returns the next six."""
+    x = _clip(u)
+    sgn = _sign(x - xp)
+    if sgn != sg_old:
+        if stuck == 0.0:
+            stuck = 1.0
+            xss = xp
+            dlast = sg_old
+    elif stuck == 1.0:
+        dev = x - xss
+        thr = S if (dlast != 0.0 and dev * dlast < 0.0) else J
+        if abs(dev) > thr:
+            stuck = 0.0
+            y = _clip(x - _sign(dev) * (S - J) / 2.0)
+            sgn = _sign(dev)
+    else:
+        y = _clip(x - sgn * (S - J) / 2.0)
+    return y, x, sgn, stuck, xss, dlast
+
+
+@numba.njit(cache=_CACHE)
 def _choudhury_run(p, s, u, out, t0):
     """:func:`_choudhury_step` over ``u[t0:]`` into ``out[t0:]``, the state kept in locals.
 
@@ -196,24 +218,7 @@ def _choudhury_run(p, s, u, out, t0):
     xss = s[4]
     dlast = s[5]
     for t in range(t0, u.shape[0]):
-        x = _clip(u[t])
-        sgn = _sign(x - xp)
-        if sgn != sg_old:
-            if stuck == 0.0:
-                stuck = 1.0
-                xss = xp
-                dlast = sg_old
-        elif stuck == 1.0:
-            dev = x - xss
-            thr = S if (dlast != 0.0 and dev * dlast < 0.0) else J
-            if abs(dev) > thr:
-                stuck = 0.0
-                y = _clip(x - _sign(dev) * (S - J) / 2.0)
-                sgn = _sign(dev)
-        else:
-            y = _clip(x - sgn * (S - J) / 2.0)
-        xp = x
-        sg_old = sgn
+        y, xp, sg_old, stuck, xss, dlast = _choudhury_next(S, J, u[t], y, xp, sg_old, stuck, xss, dlast)
         out[t] = y
     s[0] = y
     s[1] = xp

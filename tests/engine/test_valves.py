@@ -366,3 +366,24 @@ def test_choudhury_paths_equal_one_valve_step_per_sample(seed):
     assert np.array_equal(np.asarray(Choudhury(S, J).response(op)).ravel(), ref)
     paths = _valve_paths(op, np.array([S]), np.array([J]), np.zeros(1), float(n - 1), 0, KERNEL_CHOUDHURY)
     assert np.array_equal(paths[0], ref)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_valve_burn_in_is_where_other_start_states_stop_mattering(seed):
+    # valves stuck just after moving up / down at the record's start follow the reference
+    # path exactly from the burn-in sample on (the exact-merge property of the burn-in);
+    # a sizeable band on a slow noisy OP keeps them apart for a while first
+    from engine.identify import _valve_paths, valve_burn_in
+    from engine.valves import KERNEL_CHOUDHURY
+
+    rng = np.random.default_rng(10 + seed)
+    n = 4000
+    op = 50 + 10 * np.sin(np.arange(n) / 60.0) + np.cumsum(rng.normal(0, 0.2, n))
+    S, J = 3.0 + seed, 0.5 * seed
+    ref, lo = valve_burn_in(op, S, J, cap=n // 2)
+    assert 0 < lo < n // 2
+    for init in (1, -1):
+        alt = _valve_paths(op, np.array([S]), np.array([J]), np.zeros(1), float(n - 1), init, KERNEL_CHOUDHURY)[0]
+        assert np.array_equal(alt[lo:], ref[lo:])
+    assert np.array_equal(ref, _valve_paths(op, np.array([S]), np.array([J]), np.zeros(1), float(n - 1), 0,
+                                            KERNEL_CHOUDHURY)[0])
