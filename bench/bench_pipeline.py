@@ -2,7 +2,9 @@
 
 Target: <= 0.25 s per loop (issue 3). Prints the total (best and median of
 repeats, after a warm-up that compiles the numba kernels) and each part's share.
-Run: ``.venv/bin/python bench/bench_pipeline.py [--n 20000] [--repeats 5]``.
+Run: ``.venv/bin/python bench/bench_pipeline.py [--n 20000] [--repeats 5] [--cpu]``
+(``--cpu``: CPU seconds of this process, time.process_time, instead of wall: on a
+shared, loaded machine the wall figures measure the other work).
 """
 
 from __future__ import annotations
@@ -35,6 +37,9 @@ from engine.valves import Choudhury, Kano, Linear  # noqa: E402
 # submodule's attribute name: fetch the module itself.
 dg = importlib.import_module("engine.diagnose")
 
+#: The clock of every figure (main() swaps in time.process_time for ``--cpu``).
+clock = time.perf_counter
+
 
 def loops(n: int) -> list[tuple[str, Loop]]:
     out = []
@@ -60,20 +65,20 @@ def timed_parts(loop: Loop) -> dict[str, float]:
     orig = dg._run
 
     def run(failures, part, fn, *a, **k):
-        t0 = time.perf_counter()
+        t0 = clock()
         try:
             return orig(failures, part, fn, *a, **k)
         finally:
-            times[part] = times.get(part, 0.0) + time.perf_counter() - t0
+            times[part] = times.get(part, 0.0) + clock() - t0
 
     dg._run = run
     try:
-        t0 = time.perf_counter()
+        t0 = clock()
         d = dg.diagnose(loop)
-        t1 = time.perf_counter()
+        t1 = clock()
         report_from_diagnosis(d)
-        times["report"] = time.perf_counter() - t1
-        times["total"] = time.perf_counter() - t0
+        times["report"] = clock() - t1
+        times["total"] = clock() - t0
     finally:
         dg._run = orig
     return times
@@ -83,17 +88,22 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=20000)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--cpu", action="store_true", help="CPU time of this process instead of wall time")
     args = ap.parse_args()
+    global clock
+    if args.cpu:
+        clock = time.process_time
     cases = loops(args.n)
     for _, loop in cases:  # warm-up: numba compilation and caches
         report_from_diagnosis(dg.diagnose(loop))
-    print(f"whole report per {args.n}-sample loop, one core (target <= 0.25 s)")
+    print(f"whole report per {args.n}-sample loop, one core (target <= 0.25 s), "
+          f"{'CPU' if args.cpu else 'wall'} time [load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}]")
     for name, loop in cases:
         totals = []
         for _ in range(args.repeats):
-            t0 = time.perf_counter()
+            t0 = clock()
             report_from_diagnosis(dg.diagnose(loop))
-            totals.append(time.perf_counter() - t0)
+            totals.append(clock() - t0)
         parts = timed_parts(loop)
         tracemalloc.start()
         report_from_diagnosis(dg.diagnose(loop))
