@@ -139,11 +139,32 @@ def lowpass_bank(X, a):
     out = np.empty((p, k, n))
     for ia in range(p):
         aa = a[ia]
-        for i in range(k):
-            y = X[i, 0]
+        b = 1.0 - aa
+        # four candidates side by side: four independent recursions per sample keep the
+        # FPU busy where one waits on its own previous output (same arithmetic per filter)
+        i = 0
+        while i + 4 <= k:
+            x0, x1, x2, x3 = X[i], X[i + 1], X[i + 2], X[i + 3]
+            o0, o1, o2, o3 = out[ia, i], out[ia, i + 1], out[ia, i + 2], out[ia, i + 3]
+            y0, y1, y2, y3 = x0[0], x1[0], x2[0], x3[0]
             for t in range(n):
-                y = aa * y + (1.0 - aa) * X[i, t]
-                out[ia, i, t] = y
+                y0 = aa * y0 + b * x0[t]
+                y1 = aa * y1 + b * x1[t]
+                y2 = aa * y2 + b * x2[t]
+                y3 = aa * y3 + b * x3[t]
+                o0[t] = y0
+                o1[t] = y1
+                o2[t] = y2
+                o3[t] = y3
+            i += 4
+        while i < k:
+            x0 = X[i]
+            o0 = out[ia, i]
+            y = x0[0]
+            for t in range(n):
+                y = aa * y + b * x0[t]
+                o0[t] = y
+            i += 1
     return out
 
 
@@ -182,15 +203,26 @@ def _gram(F, Z, y, d, nb, lo, hi, stride=1):
     r = np.empty(q)
     r[q - 1] = 1.0
     yy = 0.0
+    one = m == 1
+    u0 = F[0]
     for t in range(lo, hi, stride):
-        _regressors(F, Z, t, d, nb, r)
+        if one:
+            # the row of _regressors for one valve column, written in place (faster)
+            for j in range(nb):
+                tt = t - d - j
+                r[j] = u0[tt if tt >= 0 else 0]
+            for i in range(p):
+                r[nb + i] = Z[i, t]
+        else:
+            _regressors(F, Z, t, d, nb, r)
         yt = y[t]
         if yt != yt:  # NaN: a gap in PV carries no information
             continue
         for u in range(q):
-            b[u] += r[u] * yt
+            ru = r[u]
+            b[u] += ru * yt
             for v in range(u, q):
-                G[u, v] += r[u] * r[v]
+                G[u, v] += ru * r[v]
         yy += yt * yt
     for u in range(q):
         for v in range(u):
@@ -204,6 +236,20 @@ def _design_apply(F, Z, coef, d, nb):
     q = F.shape[0] * nb + Z.shape[0]
     n = F.shape[1]
     out = np.empty(n)
+    if F.shape[0] == 1:
+        # one valve column (every caller but a multi-input fit): the same sums in the same
+        # order, read straight from F and Z (no row buffer), about twice as fast
+        u = F[0]
+        p = Z.shape[0]
+        for t in range(n):
+            acc = 0.0
+            for j in range(nb):
+                tt = t - d - j
+                acc += coef[j] * u[tt if tt >= 0 else 0]
+            for i in range(p):
+                acc += coef[nb + i] * Z[i, t]
+            out[t] = acc + coef[q]
+        return out
     r = np.empty(q)
     for t in range(n):
         _regressors(F, Z, t, d, nb, r)
