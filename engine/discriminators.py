@@ -37,7 +37,14 @@ from numpy.typing import ArrayLike
 
 from engine.errors import InputError, InsufficientData
 from engine.identify import OPPOSITE_TAP_GAIN, HammersteinFit, identify_hammerstein
-from engine.linear_fit import LINEAR_FIT, fit_linear, fit_process, search_grids, simulate_process, tau_grid
+from engine.linear_fit import (
+    LINEAR_FIT,
+    fit_linear,
+    fit_process,
+    search_grids,
+    simulate_process,
+    tau_grid,
+)
 from engine.series import detrend, dominant_period, fill_gaps, welch_spectra
 from engine.simulate import DiscreteProcess
 from engine.split import Split

@@ -474,7 +474,7 @@ def _find_at_scale(u: np.ndarray, y: np.ndarray, cfg: StickSlipConfig,
     consistency = keep.size / n_cand
     # python scalars in one conversion per column (a day's record holds thousands of episodes)
     eps = tuple(Episode(*row) for row in zip(s0[keep].astype(np.int64).tolist(), e0[keep].astype(np.int64).tolist(),
-                                             travel[keep].astype(float).tolist(), jump[keep].astype(float).tolist()))
+                                             travel[keep].astype(float).tolist(), jump[keep].astype(float).tolist(), strict=True))
     S = float(np.median(np.abs(travel[keep]))) if keep.size else float("nan")
     reason = (f"{len(eps)} stuck-then-slip episode(s): PV held within +-{band:.3g} while OP "
               f"travelled a median {S:.3g} %, then jumped")
