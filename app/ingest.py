@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import codecs
 import csv
+import io
 import json
 import os
 import re
@@ -30,14 +31,29 @@ import warnings
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from app.settings import DEFAULT_MAX_INTERP_GAP_S, DEFAULT_MAX_LOOP_SAMPLES, DEFAULT_MAX_PI_STREAMS
 from engine.errors import InputError
 from engine.types import LOOP_TYPES, MIN_SAMPLES, IngestFlags, Loop
+
+if TYPE_CHECKING:
+    import pandas as pd
+else:
+
+    class _LazyPandas:
+        """pandas, imported at first use: a plain numeric file (:func:`_numeric_table`) never
+        needs it, and its import is about a third of a second of every command's start."""
+
+        def __getattr__(self, attr: str) -> Any:
+            import pandas
+
+            globals()["pd"] = pandas  # later uses go straight to the module
+            return getattr(pandas, attr)
+
+    pd = _LazyPandas()
 
 __all__ = [
     "IngestError",
@@ -80,6 +96,9 @@ CHUNK_ROWS = 100_000
 _REGULAR_TOL = 0.05
 #: In wide files a time step longer than this many ts is a gap, not filled.
 _WIDE_MAX_GAP = 3.0
+#: Largest file read whole by numpy (:func:`_numeric_table`); larger ones go through the
+#: chunked reader, which bounds memory.
+MAX_NUMERIC_TABLE_BYTES = 32 * 1024 * 1024
 
 
 class IngestError(ValueError):
@@ -335,9 +354,11 @@ class _Tally:
         return out
 
 
-def _to_float(col: pd.Series, what: str, tally: _Tally, decimal: str = ".") -> np.ndarray:
+def _to_float(col: pd.Series | np.ndarray, what: str, tally: _Tally, decimal: str = ".") -> np.ndarray:
     """Numbers from a column; states, blanks and +-inf become NaN (counted in tally)."""
-    if pd.api.types.is_bool_dtype(col.dtype):
+    if isinstance(col, np.ndarray):  # a column of :func:`_numeric_table`: floats already
+        values = np.array(col, dtype=float)
+    elif pd.api.types.is_bool_dtype(col.dtype):
         values = np.array(col.to_numpy(dtype=float))
     elif pd.api.types.is_numeric_dtype(col.dtype):
         values = np.array(col.to_numpy(dtype=float, na_value=np.nan))
@@ -363,7 +384,6 @@ def _to_float(col: pd.Series, what: str, tally: _Tally, decimal: str = ".") -> n
 
 
 _PI_RE = re.compile(r"^\d{1,2}-[A-Za-z]{3}-\d{2,4}\s+\d{1,2}:\d{2}(:\d{2}(\.\d+)?)?$")
-_EPOCH = pd.Timestamp(0, tz="UTC")
 
 
 _DOT_RE = re.compile(r"^\d{1,2}\.\d{1,2}\.\d{4}(\s+\d{1,2}:\d{2}(:\d{2}(\.\d+)?)?)?$")
@@ -383,7 +403,8 @@ def _seconds(text: pd.Series, **kw: Any) -> np.ndarray:
             dt = pd.to_datetime(text, errors="coerce", **kw)
             if dt.dt.tz is None:
                 dt = dt.dt.tz_localize("UTC")
-            return np.array(((dt - _EPOCH) / pd.Timedelta(seconds=1)).to_numpy(dtype=float, na_value=np.nan))
+            epoch = pd.Timestamp(0, tz="UTC")
+            return np.array(((dt - epoch) / pd.Timedelta(seconds=1)).to_numpy(dtype=float, na_value=np.nan))
     except (ValueError, TypeError, OverflowError, pd.errors.OutOfBoundsDatetime):
         return np.full(len(text), np.nan)  # years out of range and the like: unreadable stamps
 
@@ -418,8 +439,10 @@ class _TimeParser:
         self.bad = 0
         self.bad_examples: list[str] = []
 
-    def __call__(self, col: pd.Series) -> np.ndarray:
-        if pd.api.types.is_numeric_dtype(col.dtype) and not pd.api.types.is_bool_dtype(col.dtype):
+    def __call__(self, col: pd.Series | np.ndarray) -> np.ndarray:
+        if isinstance(col, np.ndarray):  # a column of :func:`_numeric_table`: finite floats
+            t = np.array(col, dtype=float)
+        elif pd.api.types.is_numeric_dtype(col.dtype) and not pd.api.types.is_bool_dtype(col.dtype):
             t = np.array(col.to_numpy(dtype=float, na_value=np.nan))
         else:
             if self.kind is None:
@@ -840,6 +863,42 @@ def _reader(src: Any, d: _Dialect, usecols: list[int], str_cols: Iterable[int] =
     )
 
 
+def _numeric_table(src: Any, d: _Dialect, time_cols: list[int]) -> np.ndarray | None:
+    """The whole table as floats (rows x header columns) when the file is plain numbers, else None.
+
+    A file on disk of at most :data:`MAX_NUMERIC_TABLE_BYTES` whose every row has the header's
+    fields, each a number or blank (NaN), with finite time columns, and a decimal point: what
+    :func:`_reader` would make of it, read by numpy's C parser without importing pandas. Anything
+    else (text states, quotes, ragged rows, decimal commas, unreadable stamps) returns None and
+    goes through :func:`_reader`, which words every repair.
+    """
+    if not isinstance(src, (str, os.PathLike)) or d.decimal != ".":
+        return None
+    try:
+        if os.path.getsize(src) > MAX_NUMERIC_TABLE_BYTES:
+            return None
+        with open(src, encoding=d.encoding, errors="replace", newline=None) as fh:
+            text = fh.read()
+    except (OSError, UnicodeError):
+        return None
+    sep = re.escape(d.sep)
+    # blank fields are NaN in the pandas reader: spell them out for numpy (blank lines stay blank)
+    text = re.sub(rf"(?m)(^|{sep})(?={sep})", r"\1nan", text)
+    text = re.sub(rf"(?m){sep}$", f"{d.sep}nan", text)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # 'input contained no data': a header-only file
+            table = np.loadtxt(io.StringIO(text), delimiter=d.sep, skiprows=d.skiprows + 1, comments=None,
+                               dtype=float, ndmin=2, encoding=None)
+    except ValueError:
+        return None
+    if table.shape[0] == 0 or table.shape[1] != len(d.header):
+        return None
+    if time_cols and not np.isfinite(table[:, time_cols]).all():
+        return None
+    return table
+
+
 def read_loops(
     path_or_file: str | os.PathLike[str] | IO[bytes] | IO[str],
     *,
@@ -1023,9 +1082,12 @@ def _read_wide(src: Any, d: _Dialect, label: str, name: str | None, roles_map: d
     t_parts: list[np.ndarray] = []
     tally = _Tally()
     nrows = 0
+    table = _numeric_table(src, d, time_cols)
     try:
-        for chunk in _reader(src, d, use, str_cols=time_cols):
-            nrows += len(chunk)
+        chunks: Iterable[Any] = (_reader(src, d, use, str_cols=time_cols) if table is None
+                                 else [{i: table[:, i] for i in use}])
+        for chunk in chunks:
+            nrows += len(chunk[use[0]])
             if tparse is not None:
                 tcol = chunk[time_idx] if clock is None else chunk[time_idx].str.cat(chunk[clock], sep=" ")
                 t_parts.append(tparse(tcol))
