@@ -558,3 +558,68 @@ def test_units_in_header_names(tmp_path):
 def test_missing_file(tmp_path):
     with pytest.raises(IngestError, match=r"'nope.csv': cannot be opened"):
         read_loops(tmp_path / "nope.csv")
+
+
+# ---------------------------------------------------------------------------- the numeric fast path
+
+
+def _as_read(res) -> list:
+    return [(lp.name, lp.n, lp.ts, lp.notes, lp.loop_type,
+             [None if a is None else np.asarray(a).tobytes() for a in (lp.sp, lp.pv, lp.op, lp.mv)])
+            for lp in res.loops] + [res.errors, res.notes]
+
+
+def _variants(tmp_path: pathlib.Path) -> list[pathlib.Path]:
+    """Numeric files with blanks, infinities, CRLF, unsorted and duplicate stamps, blank lines, tags."""
+    sp, pv, op = _loop_signals(300)
+    t = [float(i) for i in range(300)]
+    pv_blank = [("" if i % 37 == 5 else x) for i, x in enumerate(pv)]
+    op_inf = [("inf" if i == 11 else "-inf" if i == 12 else x) for i, x in enumerate(op)]
+    out = [
+        _write(tmp_path / "plain.csv", ["t", "sp", "pv", "op"], [t, sp, pv, op]),
+        _write(tmp_path / "holes.csv", ["t", "sp", "pv", "op"], [t, [""] * 300, pv_blank, op_inf]),
+        _write(tmp_path / "semi.csv", ["time", "PV", "OP"], [t, pv, op], sep=";"),
+        _write(tmp_path / "unsorted.csv", ["t", "pv", "op"], [[float((7 * i) % 290) for i in range(300)], pv, op]),
+        _write(tmp_path / "tags.csv", ["t", "A.PV", "A.OP", "B.PV", "B.OP"], [t, pv, op, op, pv]),
+        _write(tmp_path / "excel.csv", ["date", "pv", "op"], [[45000 + i / 86400 for i in range(300)], pv, op]),
+    ]
+    crlf = tmp_path / "crlf.csv"
+    crlf.write_bytes((tmp_path / "plain.csv").read_bytes().replace(b"\n", b"\r\n").replace(b"\r\n1.0,", b"\r\n\r\n1.0,"))
+    return [*out, crlf]
+
+
+def test_numeric_fast_path_reads_what_the_chunked_reader_reads(tmp_path, monkeypatch):
+    """numpy's read of a plain numeric file gives the very loops, notes and flags of the pandas reader."""
+    files = _variants(tmp_path)
+    fast = [_as_read(read_loops(f)) for f in files]
+    assert all(ingest._numeric_table(f, ingest._sniff(f, f.name), [0]) is not None for f in files)
+    assert any("infinite" in n for lp in read_loops(files[1]).loops for n in lp.notes)  # the inf note kept
+    monkeypatch.setattr(ingest, "_numeric_table", lambda *a: None)
+    slow = [_as_read(read_loops(f)) for f in files]
+    assert fast == slow
+
+
+def test_numeric_fast_path_leaves_text_to_the_chunked_reader(tmp_path):
+    """States, quotes, ragged rows and unreadable stamps are not numbers: the pandas reader words them."""
+    sp, pv, op = _loop_signals(300)
+    t = [float(i) for i in range(300)]
+    state = _write(tmp_path / "state.csv", ["t", "pv", "op"], [t, ["I/O Timeout" if i == 3 else x for i, x in
+                                                                 enumerate(pv)], op])
+    stamp = _write(tmp_path / "stamp.csv", ["t", "pv", "op"], [["" if i == 3 else x for i, x in enumerate(t)], pv, op])
+    for f in (state, stamp):
+        assert ingest._numeric_table(f, ingest._sniff(f, f.name), [0]) is None
+    assert any("I/O Timeout" in n for n in read_loops(state).loops[0].notes)
+    assert any("unreadable time stamp" in n for n in read_loops(stamp).loops[0].notes)
+
+
+def test_plain_numeric_file_does_not_import_pandas(tmp_path):
+    """The start of a command over plain numeric files pays no pandas import (issue 19)."""
+    import subprocess
+    import sys
+
+    f = _variants(tmp_path)[0]
+    code = ("import sys; from app.ingest import read_loops; r = read_loops(sys.argv[1]); "
+            "print(len(r.loops), 'pandas' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code, str(f)], capture_output=True, text=True, check=True,
+                         cwd=pathlib.Path(__file__).resolve().parents[2])
+    assert out.stdout.split() == ["1", "False"]
