@@ -41,29 +41,47 @@ _DASHBOARD_ONLY = ("plots",)
 def _skip_scipy_doc_notes() -> None:
     """Leave scipy's docstrings as written: saves about half of ``import scipy.signal``.
 
-    scipy 1.16+ parses and rewrites the docstring of every function its
-    ``xp_capabilities`` decorator marks (about 650 when engine.diagnose runs: scipy.signal
-    pulls in scipy.stats and scipy.optimize), only to append an array-API support note
-    for the HTML docs; a short-lived command pays that at each start. The note is lost
-    from ``help()`` in this process; nothing else changes. Must run before scipy.fft is
-    imported (engine.oscillation imports it); without that scipy internal, nothing happens.
+    scipy 1.16+ parses and rewrites, at import, the docstring of every function its
+    ``xp_capabilities``, ``axis_nan_policy``, ``_apply_over_batch`` and deprecation
+    decorators wrap and of its new distribution classes (about 800 when engine.diagnose runs: scipy.signal pulls in
+    scipy.stats, scipy.linalg and scipy.optimize), and fills the docstring templates of
+    every distribution (``doccer.docformat``), only to add notes and parameters for the
+    HTML docs; a short-lived command pays that at each start. Here the parser is a
+    stand-in that keeps each docstring as written and the filling is skipped: ``help()``
+    in this process lacks those notes (and shows the templates' placeholders); nothing
+    else changes. Must run before scipy.fft is imported (engine.oscillation imports it);
+    without those scipy internals, nothing happens.
     """
     try:
-        from scipy._lib import _array_api
-    except ImportError:  # pragma: no cover - a scipy without it
-        return
-    if not hasattr(_array_api, "FunctionDoc"):  # pragma: no cover - scipy moved it
+        from scipy._lib import _array_api, _docscrape, _util, deprecation, doccer
+    except ImportError:  # pragma: no cover - a scipy without them
         return
 
-    class _AsWritten(dict):
+    class _AsWritten(dict[str, list[Any]]):
+        """What the decorators use of ``FunctionDoc``: sections to append to, the text unchanged."""
+
         def __init__(self, f: Any, *args: Any, **kwargs: Any) -> None:
-            super().__init__(Notes=[])
+            super().__init__()
             self._doc = getattr(f, "__doc__", None) or ""
+
+        def __missing__(self, key: str) -> list[Any]:
+            return self.setdefault(key, [])  # appended to, never printed
 
         def __str__(self) -> str:
             return "\n" + self._doc  # the caller drops the first line (a signature)
 
-    _array_api.FunctionDoc = _AsWritten
+    # the modules imported so far hold their own reference; later importers take _docscrape's
+    for mod in (_docscrape, _array_api, _util, deprecation):
+        if hasattr(mod, "FunctionDoc"):
+            mod.FunctionDoc = _AsWritten
+    if hasattr(_docscrape, "ClassDoc"):  # the new distributions' docs (scipy.stats)
+        _docscrape.ClassDoc = _AsWritten
+
+    def _as_written(docstring: str, docdict: Any = None) -> str:
+        return docstring
+
+    if hasattr(doccer, "docformat"):
+        doccer.docformat = _as_written
 
 
 _skip_scipy_doc_notes()
