@@ -1,9 +1,14 @@
-"""The numba cache of kernels that inline njit functions of other files.
+"""The numba cache of the engine's kernels: its keys, and its loads at a process's start.
 
 numba stamps a cache entry with the modification time and size of the
 kernel's own source file only, so an edit to engine/valves.py or
 engine/compensators.py would leave a stale closed loop (or valve-path kernel)
 in ``__pycache__``. :func:`cache_depends_on` adds those files' stamps.
+
+Loading the cached kernels was most of a short command's analysis (issue 19):
+:func:`_light_cache_loads` (run at import) leaves out of each load the set-up
+only a compilation needs. Every kernel module imports this one, so that it runs
+before any kernel is called.
 
 This is the lowest compiled layer: it imports no other engine module, so any
 kernel module may use it.
@@ -16,9 +21,45 @@ from collections.abc import Callable
 from types import ModuleType
 from typing import Any
 
+from llvmlite.binding import ffi as _ffi
+from numba.core import caching as _caching
 from numba.core.dispatcher import Dispatcher
+from numba.core.runtime import nrt as _nrt
 
 __all__ = ["cache_depends_on"]
+
+
+def _light_cache_loads() -> None:
+    """Load cached kernels without the set-up that only compiling needs.
+
+    numba's ``Cache.load_overload`` first refreshes the target context: it imports
+    and installs every typing and lowering registry (about a fifth of a second at
+    the first kernel of a process), which only a compilation uses; a cache hit needs
+    the runtime (NRT) it starts. A miss still compiles as before, since numba's
+    compiler refreshes both contexts itself. And each call into LLVM (thousands per
+    load, to list a loaded library's symbols) fires numba's "numba:llvm_lock" event,
+    which only feeds the ``llvm_lock`` timer of a compilation's metadata: those two
+    callbacks are removed. Kernels and their results are unchanged; numba internals
+    are checked with ``hasattr`` so that a numba which moved them keeps its own path.
+    """
+    cache = _caching.Cache
+    if all(hasattr(cache, a) for a in ("load_overload", "_load_overload", "_guard_against_spurious_io_errors")) \
+            and hasattr(_nrt, "rtsys"):
+
+        def load_overload(self: _caching.Cache, sig: Any, target_context: Any) -> Any:
+            _nrt.rtsys.initialize(target_context)  # idempotent: what a loaded kernel needs of the refresh
+            with self._guard_against_spurious_io_errors():
+                return self._load_overload(sig, target_context)
+            return None  # pragma: no cover - the guard swallowed an error (Windows)
+
+        setattr(cache, "load_overload", load_overload)  # noqa: B010 - mypy refuses assigning a method
+    lock = getattr(getattr(_ffi, "lib", None), "_lock", None)
+    for acq, rel in list(getattr(lock, "_cblist", ())):
+        if getattr(acq, "__module__", None) == "numba.core.base":  # numba's timing events, nobody else's
+            _ffi.unregister_lock_callback(acq, rel)
+
+
+_light_cache_loads()
 
 
 def cache_depends_on(dispatcher: Dispatcher[Callable[..., Any]], *modules: ModuleType) -> None:

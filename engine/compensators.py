@@ -26,6 +26,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
+from engine import _jit  # noqa: F401 - numba's cache loads made light before any kernel runs
 from engine.errors import InputError
 
 __all__ = [

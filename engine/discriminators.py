@@ -33,6 +33,7 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike
 
+from engine import _jit  # noqa: F401 - numba's cache loads made light before any kernel runs
 from engine.errors import InputError, InsufficientData
 from engine.series import detrend, fill_gaps
 

@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from engine import _jit  # noqa: F401 - numba's cache loads made light before any kernel runs
 from engine.errors import InputError
 from engine.simulate import DiscreteProcess
 
