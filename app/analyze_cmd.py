@@ -18,6 +18,7 @@ naming it: it is not loop data, so it is neither reported as a loop nor an error
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import multiprocessing as mp
@@ -25,7 +26,7 @@ import os
 import sys
 import time
 import traceback
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor
 from typing import Any
 
@@ -38,8 +39,33 @@ __all__ = ["run", "analyse_loop", "failed_report", "jsonable"]
 _DASHBOARD_ONLY = ("plots",)
 
 
+@contextlib.contextmanager
+def _numpy_without_dev_tools() -> Iterator[None]:
+    """numpy's f2py, testing and ctypeslib left out of ``dir(numpy)`` and ``numpy.__all__`` meanwhile.
+
+    scipy's vendored array-API namespace copies every name of numpy (``import *`` and
+    ``dir``), which imports the Fortran wrapper generator and the test tools numpy loads
+    lazily: about 80 ms of a command's start for modules no analysis uses. The namespace
+    then lacks those three names; an explicit ``import numpy.testing`` works as ever.
+    """
+    import numpy
+
+    skip = {"f2py", "testing", "ctypeslib"} - set(vars(numpy))  # lazy ones not yet imported
+    names, listing = getattr(numpy, "__all__", None), vars(numpy).get("__dir__")
+    if not skip or names is None or listing is None:  # pragma: no cover - another numpy
+        yield
+        return
+    numpy.__all__ = [n for n in names if n not in skip]
+    numpy.__dir__ = lambda: [n for n in listing() if n not in skip]
+    try:
+        yield
+    finally:
+        numpy.__all__, numpy.__dir__ = names, listing
+
+
 def _skip_scipy_doc_notes() -> None:
-    """Leave scipy's docstrings as written: saves about half of ``import scipy.signal``.
+    """Leave scipy's docstrings as written: saves about half of ``import scipy.signal``
+    (and the numpy tools of :func:`_numpy_without_dev_tools`).
 
     scipy 1.16+ parses and rewrites, at import, the docstring of every function its
     ``xp_capabilities``, ``axis_nan_policy``, ``_apply_over_batch`` and deprecation
@@ -53,7 +79,8 @@ def _skip_scipy_doc_notes() -> None:
     without those scipy internals, nothing happens.
     """
     try:
-        from scipy._lib import _array_api, _docscrape, _util, deprecation, doccer
+        with _numpy_without_dev_tools():
+            from scipy._lib import _array_api, _docscrape, _util, deprecation, doccer
     except ImportError:  # pragma: no cover - a scipy without them
         return
 

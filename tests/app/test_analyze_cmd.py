@@ -233,3 +233,20 @@ def test_a_file_without_loop_columns_is_skipped_not_a_loop(tmp_path, placeholder
     assert analyze_cmd.run(_args([labels])) == 2
     capsys.readouterr()
     assert analyze_cmd.run(_args([labels, tmp_path / "labels.csv"])) == 2
+
+
+def test_light_scipy_import_keeps_scipy_working():
+    """The command's start skips scipy's docstring rewriting and numpy's dev tools, nothing else (issue 19)."""
+    code = (
+        "import sys, numpy as np\n"
+        "n_all = len(np.__all__)\n"
+        "import app.analyze_cmd, scipy.signal, scipy.stats, engine.diagnose\n"
+        "x = np.sin(np.arange(512) / 8.0) + np.random.default_rng(0).normal(0, 0.1, 512)\n"
+        "f, p = scipy.signal.welch(x, nperseg=128)\n"
+        "t = scipy.stats.ttest_ind(x[:256], x[256:] + 1.0)\n"
+        "print(len(np.__all__) == n_all, 'f2py' in dir(np), 'numpy.f2py' in sys.modules,\n"
+        "      abs(f[p.argmax()] - 1 / (16 * np.pi)) < 1 / 128, t.pvalue < 1e-6,\n"
+        "      'axis' in str(__import__('inspect').signature(scipy.stats.ttest_ind)))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
+    assert out.stdout.split() == ["True", "True", "False", "True", "True", "True"]
