@@ -7,7 +7,9 @@ so that ``loopscope --help`` stays fast (heavy imports happen per command).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from typing import NoReturn
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -58,12 +60,34 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _end_process(status: int) -> NoReturn:
+    """Exit with ``status`` now, skipping the interpreter's teardown.
+
+    After an analysis, tearing down numba's LLVM and the thousand-odd modules scipy
+    and numba imported costs a quarter of a second of CPU (about a sixth of a small
+    file's command, issue 19) and does nothing the command needs: the report is
+    flushed here, the worker pool is already shut down, and numba writes its cache
+    when it compiles, not at exit.
+    """
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: nothing left to tell it
+            pass
+    os._exit(status)
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run one subcommand; ``argv`` None means this process is the ``loopscope`` command itself
+    (``analyze`` then ends the process, see :func:`_end_process`)."""
     args = _parser().parse_args(argv)
     if args.command == "analyze":
         from app.analyze_cmd import run as run_analyze
 
-        return run_analyze(args)
+        status = run_analyze(args)
+        if argv is None:
+            _end_process(status)
+        return status
     if args.command == "simulate":
         from app.simulate_cmd import run as run_simulate
 

@@ -3,7 +3,8 @@
 1. One small file (app/examples/SIM_STICKY_FC101.csv): a cold run (an empty numba
    cache in a fresh ``NUMBA_CACHE_DIR``: every kernel compiles) and warm runs
    (the cache that run left), wall time of the whole command via subprocess,
-   best / median / max of ``--repeats`` like hyperfine. Target: warm < 1 s.
+   best / median / max of ``--repeats`` like hyperfine. Target: warm < 1 s. Then
+   the CPU split of one such process: start, imports, read, kernel loads, analysis.
 2. ``--files`` files of ``--n`` samples in one command (warm cache, all cores):
    seconds per loop, beside the numpy floor (bench/numpy_floor.py) on the same
    files in the same run. Target: <= 0.25 s per loop and <= 10x the floor.
@@ -51,6 +52,42 @@ def wall(cmd: list[str], env: dict[str, str]) -> float:
     if r.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} exited {r.returncode}:\n{r.stderr.decode()[-2000:]}")
     return dt
+
+
+#: One process's CPU split of the small file's analysis (seconds, user + sys of this process).
+SPLIT = r"""
+import sys, time
+c = time.process_time
+t0 = c()  # the interpreter and site (the editable install's finder)
+from app.analyze_cmd import analyse_loop  # what the command imports first: the reader, scipy's light import
+from app.ingest import read_loops
+t1 = c()
+import app.report, engine.diagnose  # the engine, numba, scipy.fft
+t2 = c()
+import scipy.interpolate, scipy.optimize, scipy.signal, scipy.stats  # what the analysis imports on its first call
+t3 = c()
+lp = read_loops(sys.argv[1]).loops[0]
+t4 = c()
+analyse_loop(lp)  # kernels loaded from the numba cache, then the analysis
+t5 = c()
+analyse_loop(lp)  # the analysis alone
+t6 = c()
+print(t0, t1 - t0, t2 - t1, t3 - t2, t4 - t3, (t5 - t4) - (t6 - t5), t6 - t5)
+"""
+SPLIT_NAMES = ("interpreter start", "app + scipy._lib imports", "engine + numba imports",
+               "scipy.signal/stats/optimize/interpolate", "read", "kernel loads (first call - second)", "analysis")
+
+
+def split(env: dict[str, str], repeats: int) -> str:
+    """The best CPU seconds of each part of one small file's command, over ``repeats`` processes."""
+    best: list[float] | None = None
+    for _ in range(repeats):
+        out = subprocess.run([sys.executable, "-c", SPLIT, str(SMALL)], env=env, capture_output=True, text=True,
+                             cwd=ROOT, check=True).stdout.split()
+        xs = [float(x) for x in out]
+        best = xs if best is None else [min(a, b) for a, b in zip(best, xs, strict=True)]
+    assert best is not None
+    return ", ".join(f"{name} {x:.2f}" for name, x in zip(SPLIT_NAMES, best, strict=True)) + f" (sum {sum(best):.2f})"
 
 
 def stats(xs: list[float]) -> str:
@@ -101,6 +138,7 @@ def main() -> None:
         print(f"  warm: {stats(warm)}  (target < 1 s)")
         imp = [wall([sys.executable, "-c", "import engine.diagnose"], env) for _ in range(3)]
         print(f"  python -c 'import engine.diagnose': {stats(imp)}")
+        print(f"  CPU split, best of {args.repeats} processes (s): {split(env, args.repeats)}")
         if args.files <= 0:
             return
         files = write_files(tmpd, args.files, args.n)

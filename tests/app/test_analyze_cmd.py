@@ -250,3 +250,19 @@ def test_light_scipy_import_keeps_scipy_working():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
     assert out.stdout.split() == ["True", "True", "False", "True", "True", "True"]
+
+
+@pytest.mark.skipif(not LOOPSCOPE.exists(), reason="loopscope not installed in .venv")
+def test_cli_ends_without_teardown_but_with_everything_written(tmp_path):
+    """The command skips the interpreter's teardown (issue 19): the report, the log and the status still arrive."""
+    good = _csv(tmp_path / "G.csv", n=800, seed=4)
+    bad = tmp_path / "B.csv"
+    bad.write_text("t,pv\n0,1\n")  # no OP column: unusable input, status 2
+    proc = subprocess.run([str(LOOPSCOPE), "analyze", str(good), str(bad), "--json", "--jobs", "1"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr
+    doc = json.loads(proc.stdout)
+    assert [r["loop"] for r in doc["loops"]] == ["G", "B"] and doc["loops"][1]["verdict"] == "inconclusive"
+    assert "2 loops from 2 files" in proc.stderr
+    table = subprocess.run([str(LOOPSCOPE), "analyze", str(good)], capture_output=True, text=True, timeout=300)
+    assert table.returncode == 0 and table.stdout.splitlines()[1].startswith("G ")
