@@ -21,17 +21,18 @@ import argparse
 import contextlib
 import json
 import math
-import multiprocessing as mp
 import os
 import sys
 import time
 import traceback
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from concurrent.futures import Executor, ProcessPoolExecutor
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from app.ingest import IngestError, NoLoopColumns, ReadResult, parse_mapping, read_loops
 from engine.types import Loop
+
+if TYPE_CHECKING:  # imported where a pool is made: one file's command needs neither (~50 ms of its start)
+    from concurrent.futures import Executor, ProcessPoolExecutor
 
 __all__ = ["run", "analyse_loop", "failed_report", "jsonable"]
 
@@ -212,6 +213,9 @@ def _warm_engine() -> None:
 
 
 def _pool(jobs: int) -> ProcessPoolExecutor:
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
     if sys.platform.startswith("linux"):
         # Workers fork from this process once it has imported the engine and loaded its
         # kernels (numba's first-use set-up and cache loads, the larger part of a worker's
