@@ -127,7 +127,15 @@ def main() -> None:
     ap.add_argument("--files", type=int, default=24)
     ap.add_argument("--n", type=int, default=20000)
     ap.add_argument("--no-cold", action="store_true", help="skip the cold run: use the numba cache in place")
+    ap.add_argument("--no-bytecode", action="store_true",
+                    help="leave engine/ and app/ without compiled bytecode (sources compiled at every start)")
     args = ap.parse_args()
+    if not args.no_bytecode:
+        # as pip install and the Docker image do; where PYTHONDONTWRITEBYTECODE is set (this
+        # machine), no command ever writes it, and each would compile ~25 sources at its start
+        subprocess.run([sys.executable, "-m", "compileall", "-q", "engine", "app"], cwd=ROOT, check=True)
+    print(f"bytecode of engine/ and app/: {'not compiled' if args.no_bytecode else 'compiled (compileall)'}; "
+          f"PYTHONDONTWRITEBYTECODE={os.environ.get('PYTHONDONTWRITEBYTECODE', '')!r}")
     with tempfile.TemporaryDirectory(prefix="bench_cli_") as tmp:
         tmpd = pathlib.Path(tmp)
         env = {**os.environ} if args.no_cold else {**os.environ, "NUMBA_CACHE_DIR": str(tmpd / "numba")}
