@@ -881,10 +881,13 @@ def _numeric_table(src: Any, d: _Dialect, time_cols: list[int]) -> np.ndarray | 
             text = fh.read()
     except (OSError, UnicodeError):
         return None
-    sep = re.escape(d.sep)
-    # blank fields are NaN in the pandas reader: spell them out for numpy (blank lines stay blank)
-    text = re.sub(rf"(?m)(^|{sep})(?={sep})", r"\1nan", text)
-    text = re.sub(rf"(?m){sep}$", f"{d.sep}nan", text)
+    s = d.sep
+    if s + s in text or "\n" + s in text or s + "\n" in text or text.startswith(s) or text.endswith(s):
+        # blank fields are NaN in the pandas reader: spell them out for numpy (blank lines stay
+        # blank); the regexes cost as much as the parse, so only where a blank field is
+        sep = re.escape(s)
+        text = re.sub(rf"(?m)(^|{sep})(?={sep})", r"\1nan", text)
+        text = re.sub(rf"(?m){sep}$", f"{s}nan", text)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # 'input contained no data': a header-only file
