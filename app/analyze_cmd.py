@@ -18,19 +18,21 @@ naming it: it is not loop data, so it is neither reported as a loop nor an error
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
-import multiprocessing as mp
 import os
 import sys
 import time
 import traceback
-from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import Executor, ProcessPoolExecutor
-from typing import Any
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from typing import TYPE_CHECKING, Any
 
 from app.ingest import IngestError, NoLoopColumns, ReadResult, parse_mapping, read_loops
 from engine.types import Loop
+
+if TYPE_CHECKING:  # imported where a pool is made: one file's command needs neither (~50 ms of its start)
+    from concurrent.futures import Executor, ProcessPoolExecutor
 
 __all__ = ["run", "analyse_loop", "failed_report", "jsonable"]
 
@@ -38,32 +40,76 @@ __all__ = ["run", "analyse_loop", "failed_report", "jsonable"]
 _DASHBOARD_ONLY = ("plots",)
 
 
-def _skip_scipy_doc_notes() -> None:
-    """Leave scipy's docstrings as written: saves about half of ``import scipy.signal``.
+@contextlib.contextmanager
+def _numpy_without_dev_tools() -> Iterator[None]:
+    """numpy's f2py, testing and ctypeslib left out of ``dir(numpy)`` and ``numpy.__all__`` meanwhile.
 
-    scipy 1.16+ parses and rewrites the docstring of every function its
-    ``xp_capabilities`` decorator marks (about 650 when engine.diagnose runs: scipy.signal
-    pulls in scipy.stats and scipy.optimize), only to append an array-API support note
-    for the HTML docs; a short-lived command pays that at each start. The note is lost
-    from ``help()`` in this process; nothing else changes. Must run before scipy.fft is
-    imported (engine.oscillation imports it); without that scipy internal, nothing happens.
+    scipy's vendored array-API namespace copies every name of numpy (``import *`` and
+    ``dir``), which imports the Fortran wrapper generator and the test tools numpy loads
+    lazily: about 80 ms of a command's start for modules no analysis uses. The namespace
+    then lacks those three names; an explicit ``import numpy.testing`` works as ever.
+    """
+    import numpy
+
+    skip = {"f2py", "testing", "ctypeslib"} - set(vars(numpy))  # lazy ones not yet imported
+    names, listing = getattr(numpy, "__all__", None), vars(numpy).get("__dir__")
+    if not skip or names is None or listing is None:  # pragma: no cover - another numpy
+        yield
+        return
+    numpy.__all__ = [n for n in names if n not in skip]
+    numpy.__dir__ = lambda: [n for n in listing() if n not in skip]
+    try:
+        yield
+    finally:
+        numpy.__all__, numpy.__dir__ = names, listing
+
+
+def _skip_scipy_doc_notes() -> None:
+    """Leave scipy's docstrings as written: saves about half of ``import scipy.signal``
+    (and the numpy tools of :func:`_numpy_without_dev_tools`).
+
+    scipy 1.16+ parses and rewrites, at import, the docstring of every function its
+    ``xp_capabilities``, ``axis_nan_policy``, ``_apply_over_batch`` and deprecation
+    decorators wrap and of its new distribution classes (about 800 when engine.diagnose runs: scipy.signal pulls in
+    scipy.stats, scipy.linalg and scipy.optimize), and fills the docstring templates of
+    every distribution (``doccer.docformat``), only to add notes and parameters for the
+    HTML docs; a short-lived command pays that at each start. Here the parser is a
+    stand-in that keeps each docstring as written and the filling is skipped: ``help()``
+    in this process lacks those notes (and shows the templates' placeholders); nothing
+    else changes. Must run before scipy.fft is imported (engine.oscillation imports it);
+    without those scipy internals, nothing happens.
     """
     try:
-        from scipy._lib import _array_api
-    except ImportError:  # pragma: no cover - a scipy without it
-        return
-    if not hasattr(_array_api, "FunctionDoc"):  # pragma: no cover - scipy moved it
+        with _numpy_without_dev_tools():
+            from scipy._lib import _array_api, _docscrape, _util, deprecation, doccer
+    except ImportError:  # pragma: no cover - a scipy without them
         return
 
-    class _AsWritten(dict):
+    class _AsWritten(dict[str, list[Any]]):
+        """What the decorators use of ``FunctionDoc``: sections to append to, the text unchanged."""
+
         def __init__(self, f: Any, *args: Any, **kwargs: Any) -> None:
-            super().__init__(Notes=[])
+            super().__init__()
             self._doc = getattr(f, "__doc__", None) or ""
+
+        def __missing__(self, key: str) -> list[Any]:
+            return self.setdefault(key, [])  # appended to, never printed
 
         def __str__(self) -> str:
             return "\n" + self._doc  # the caller drops the first line (a signature)
 
-    _array_api.FunctionDoc = _AsWritten
+    # the modules imported so far hold their own reference; later importers take _docscrape's
+    for mod in (_docscrape, _array_api, _util, deprecation):
+        if hasattr(mod, "FunctionDoc"):
+            mod.FunctionDoc = _AsWritten
+    if hasattr(_docscrape, "ClassDoc"):  # the new distributions' docs (scipy.stats)
+        _docscrape.ClassDoc = _AsWritten
+
+    def _as_written(docstring: str, docdict: Any = None) -> str:
+        return docstring
+
+    if hasattr(doccer, "docformat"):
+        doccer.docformat = _as_written
 
 
 _skip_scipy_doc_notes()
@@ -167,6 +213,9 @@ def _warm_engine() -> None:
 
 
 def _pool(jobs: int) -> ProcessPoolExecutor:
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
     if sys.platform.startswith("linux"):
         # Workers fork from this process once it has imported the engine and loaded its
         # kernels (numba's first-use set-up and cache loads, the larger part of a worker's

@@ -35,6 +35,7 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike
 
+from engine import _jit  # noqa: F401 - numba's cache loads made light before any kernel runs
 from engine.errors import InputError, InsufficientData
 from engine.identify import OPPOSITE_TAP_GAIN, HammersteinFit, identify_hammerstein
 from engine.linear_fit import (

@@ -233,3 +233,36 @@ def test_a_file_without_loop_columns_is_skipped_not_a_loop(tmp_path, placeholder
     assert analyze_cmd.run(_args([labels])) == 2
     capsys.readouterr()
     assert analyze_cmd.run(_args([labels, tmp_path / "labels.csv"])) == 2
+
+
+def test_light_scipy_import_keeps_scipy_working():
+    """The command's start skips scipy's docstring rewriting and numpy's dev tools, nothing else (issue 19)."""
+    code = (
+        "import sys, numpy as np\n"
+        "n_all = len(np.__all__)\n"
+        "import app.analyze_cmd, scipy.signal, scipy.stats, engine.diagnose\n"
+        "x = np.sin(np.arange(512) / 8.0) + np.random.default_rng(0).normal(0, 0.1, 512)\n"
+        "f, p = scipy.signal.welch(x, nperseg=128)\n"
+        "t = scipy.stats.ttest_ind(x[:256], x[256:] + 1.0)\n"
+        "print(len(np.__all__) == n_all, 'f2py' in dir(np), 'numpy.f2py' in sys.modules,\n"
+        "      abs(f[p.argmax()] - 1 / (16 * np.pi)) < 1 / 128, t.pvalue < 1e-6,\n"
+        "      'axis' in str(__import__('inspect').signature(scipy.stats.ttest_ind)))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
+    assert out.stdout.split() == ["True", "True", "False", "True", "True", "True"]
+
+
+@pytest.mark.skipif(not LOOPSCOPE.exists(), reason="loopscope not installed in .venv")
+def test_cli_ends_without_teardown_but_with_everything_written(tmp_path):
+    """The command skips the interpreter's teardown (issue 19): the report, the log and the status still arrive."""
+    good = _csv(tmp_path / "G.csv", n=800, seed=4)
+    bad = tmp_path / "B.csv"
+    bad.write_text("t,pv\n0,1\n")  # no OP column: unusable input, status 2
+    proc = subprocess.run([str(LOOPSCOPE), "analyze", str(good), str(bad), "--json", "--jobs", "1"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr
+    doc = json.loads(proc.stdout)
+    assert [r["loop"] for r in doc["loops"]] == ["G", "B"] and doc["loops"][1]["verdict"] == "inconclusive"
+    assert "2 loops from 2 files" in proc.stderr
+    table = subprocess.run([str(LOOPSCOPE), "analyze", str(good)], capture_output=True, text=True, timeout=300)
+    assert table.returncode == 0 and table.stdout.splitlines()[1].startswith("G ")
