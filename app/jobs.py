@@ -9,12 +9,23 @@ short-lived child process, so that parsing a 200 MB CSV does not grow the
 server process (its memory is returned to the OS when the child exits).
 
 The queue (:class:`JobRunner`): job and item rows in the database are the
-truth; the runner thread picks due queued items, loads each loop from Parquet
-and submits :func:`analyse_loop` to a Dask client (an in-process LocalCluster
-by default, or the scheduler at ``LOOPSCOPE_SCHEDULER``). Each finished loop
-is stored as an analysis and advances the job's progress; a loop that fails
-records its error and fails alone. At start, items a crash left 'running' go
-back to 'queued', so restarts resume. Dask retries a task whose worker died.
+truth; the runner thread picks due queued items and submits :func:`run_analysis`
+(which calls :func:`analyse_loop`) to a Dask client (the server's own worker
+processes by default, or the scheduler at ``LOOPSCOPE_SCHEDULER``). Each
+finished loop is stored as an analysis and advances the job's progress; a loop
+that fails records its error and fails alone. At start, items a crash left
+'running' go back to 'queued', so restarts resume. Dask retries a task whose
+worker died.
+
+Where the workers see the server's data directory (its own worker processes
+always; a separate cluster's workers when they mount it: checked with a marker
+file, :func:`sees_data`), the server ships no samples: each task carries a
+:class:`LoopRef` and the worker reads the Parquet itself, the uploads' files are
+parsed on the workers too (``JobRunner.parse_files``, ahead of queued analyses),
+and the worker returns the report's stored text and its table columns, not the
+report. The server, one process for every worker, then only receives bodies,
+commits rows and schedules (issue 19.3). Elsewhere the server reads the loop and
+ships it with the task, as a cluster without the volume needs.
 """
 
 from __future__ import annotations
@@ -33,6 +44,7 @@ from typing import Any
 
 import numpy as np
 
+from app.metrics import thread_cpu
 from app.schemas import clock_of, duration, iso, with_plant_time
 from app.settings import (
     DEFAULT_MAX_APPEND_SAMPLES,
@@ -41,10 +53,22 @@ from app.settings import (
     DEFAULT_MAX_PI_STREAMS,
     DEFAULT_MAX_UPLOAD_SAMPLES,
 )
-from app.store import LoopFiles, Store, _clean, loop_key, new_id
+from app.store import (
+    LoopFiles,
+    LoopRecord,
+    Store,
+    _clean,
+    analysis_columns,
+    loop_key,
+    new_id,
+    to_json,
+)
 
 __all__ = [
     "analyse_loop",
+    "run_analysis",
+    "sees_data",
+    "LoopRef",
     "accept_files",
     "append_samples",
     "delete_loop",
@@ -64,6 +88,27 @@ PARSE_IN_CHILD_BYTES = 16 * 1024 * 1024
 #: A smaller file whose loops need more samples than this is parsed again in a child: the
 #: server process never grids more (a few sparse rows may stand for millions of samples).
 PARSE_IN_PROCESS_SAMPLES = 2_000_000
+#: How long an upload waits for the workers to parse its files before the server reads the rest
+#: itself (they run ahead of queued analyses, so a free worker takes them within one analysis).
+PARSE_ON_WORKERS_WAIT_S = 60.0
+#: The file in the data directory whose text (a random token per server start) tells a worker
+#: that it sees the server's data directory (:func:`sees_data`).
+SHARE_MARKER = ".loopscope-share"
+#: Dask priority of a parse task: ahead of every queued analysis (default priority 0).
+PARSE_PRIORITY = 10
+#: Dask settings of the server's own cluster (scheduler and nannies in the server process, the
+#: workers in theirs). distributed's defaults cost an idle server and its two workers 3 s of CPU
+#: per 30 s (5 % of a core in the server), 0.8 s with these (bench/bench_fleet.py accounts for it):
+#: no statistical profiler (it samples every task's stack every 10 ms, for a dashboard on a random
+#: port nobody opens); the blocked-event-loop watchdog every 1 s, not 20 ms (it still warns past 3 s);
+#: the dashboard's resource plots every 5 s, not 0.5 s; the nannies' memory-limit check every
+#: 0.5 s, not 0.1 s (an analysis is bounded by LOOPSCOPE_MAX_ANALYSIS_SAMPLES, a worker grows slowly).
+OWN_CLUSTER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.worker.memory.monitor-interval": "500ms",
+}
 
 
 class UnusableData(ValueError):
@@ -100,30 +145,121 @@ def analyse_loop(loop: Any, tuning: dict | None = None) -> dict:
     Returns
     -------
     dict
-        ``{"report": dict | None, "error": str | None, "elapsed_s": float}``.
+        ``{"report": dict | None, "report_json": str, "error": str | None, "elapsed_s": float,
+        "cpu": {"analyse": s, "encode": s}}`` (thread CPU seconds of the engine with the report's
+        assembly, and of the text).
     """
     from app.report import report_from_diagnosis
     from engine.diagnose import diagnose
 
     t = time.perf_counter()
+    cpu: dict[str, float] = {}
     try:
-        controller = None
-        if tuning is not None:
-            from engine.advise import controller_from_tuning
+        with thread_cpu(cpu, "analyse"):
+            controller = None
+            if tuning is not None:
+                from engine.advise import controller_from_tuning
 
-            controller = controller_from_tuning(loop, tuning["Kc"], tuning["Ti"], action=tuning["action"])
-        # stored for the dashboard
-        report = _clean(report_from_diagnosis(diagnose(loop, controller=controller), plots=True))
-        # the loop's own clock (the engine counts samples), before the text is encoded
-        report = with_plant_time(report, float(loop.t0), float(loop.t0 + loop.ts * (loop.n - 1)))
-        # encoded here, on the worker, so that the server (one process for all workers)
-        # only stores the text: about a third of its CPU per loop-day otherwise
-        text = json.dumps(report, allow_nan=False, separators=(",", ":"))
-        return {"report": report, "report_json": text, "error": None, "elapsed_s": time.perf_counter() - t}
+                controller = controller_from_tuning(loop, tuning["Kc"], tuning["Ti"], action=tuning["action"])
+            # stored for the dashboard
+            report = _clean(report_from_diagnosis(diagnose(loop, controller=controller), plots=True))
+        with thread_cpu(cpu, "encode"):
+            # the loop's own clock (the engine counts samples), before the text is encoded
+            report = with_plant_time(report, float(loop.t0), float(loop.t0 + loop.ts * (loop.n - 1)))
+            # encoded here, on the worker, so that the server (one process for all workers)
+            # only stores the text: about a third of its CPU per loop-day otherwise
+            text = json.dumps(report, allow_nan=False, separators=(",", ":"))
+        return {"report": report, "report_json": text, "error": None, "elapsed_s": time.perf_counter() - t,
+                "cpu": cpu}
     except Exception as e:  # noqa: BLE001 - one loop's failure is recorded, never fatal
         msg = str(e).strip() or type(e).__name__
         return {"report": None, "error": f"{type(e).__name__}: {msg}"[:2000],
                 "elapsed_s": time.perf_counter() - t}
+
+
+@dataclass(frozen=True)
+class LoopRef:
+    """A loop's stored samples as a worker that sees the server's data directory reads them:
+    the directory, the server's share token (:func:`sees_data`), the loop's record, and the
+    window (``start``, None = from the first sample; ``end`` = the recorded end)."""
+
+    data_dir: str
+    token: str
+    rec: LoopRecord
+    start: float | None
+    end: float
+
+
+def sees_data(data_dir: str, token: str) -> bool:
+    """True where this process sees the server's data directory: its marker holds ``token``."""
+    try:
+        return (pathlib.Path(data_dir) / SHARE_MARKER).read_text() == token
+    except OSError:
+        return False
+
+
+def run_analysis(analyse: Callable[..., dict], source: Any, tuning: dict | None = None,
+                 note: str | None = None) -> dict:
+    """One job item on a Dask worker: the loop (read here from a :class:`LoopRef`, or the
+    ``engine.types.Loop`` shipped), ``analyse(loop[, tuning=])``, then what the server stores.
+
+    The report gets the analysed record's plant time (when the analyse hook did not add it) and
+    the server's ``note`` among its data-quality warnings; then its text and table columns are
+    made here, so that no report crosses back to the server.
+
+    Returns
+    -------
+    dict
+        ``{"report_json", "columns", "error", "elapsed_s", "t_start", "t_end", "cpu"}``, or
+        ``{"need_data": True}`` when this worker does not see the data directory.
+    """
+    cpu: dict[str, float] = {}
+    if isinstance(source, LoopRef):
+        if not sees_data(source.data_dir, source.token):
+            return {"need_data": True}
+        try:
+            with thread_cpu(cpu, "load"):
+                loop = LoopFiles(pathlib.Path(source.data_dir)).loop(source.rec, start=source.start, end=source.end)
+        except Exception as e:  # noqa: BLE001 - the loop's data cannot be read: it fails alone
+            return {"report_json": None, "columns": None, "error": f"{type(e).__name__}: {e}"[:2000],
+                    "elapsed_s": 0.0, "t_start": None, "t_end": None, "cpu": cpu}
+    else:
+        loop = source
+    t_start, t_end = float(loop.t0), float(loop.t0 + loop.ts * (loop.n - 1))
+    out = analyse(loop, **({} if tuning is None else {"tuning": tuning}))
+    for step, s in (out.get("cpu") or {}).items():
+        cpu[step] = cpu.get(step, 0.0) + s
+    report, text, error = out.get("report"), out.get("report_json"), out.get("error")
+    columns = None
+    with thread_cpu(cpu, "encode"):
+        if isinstance(report, dict):
+            if "time" not in report:  # an analyse hook other than analyse_loop: the loop's clock added here
+                report, text = with_plant_time(report, t_start, t_end), None
+            if note:
+                dq = report.setdefault("data_quality", {})
+                if isinstance(dq, dict):
+                    dq["warnings"] = [*list(dq.get("warnings") or []), note]
+                    text = None  # the text lacks the note
+            try:
+                text = text if text is not None else to_json(report)
+                columns = analysis_columns(report)
+            except (TypeError, ValueError) as e:  # a report that is no JSON: the loop fails alone
+                text, error = None, f"the report cannot be stored: {type(e).__name__}: {e}"[:2000]
+        else:
+            text = None
+    return {"report_json": text, "columns": columns, "error": error, "elapsed_s": float(out.get("elapsed_s") or 0.0),
+            "t_start": t_start, "t_end": t_end, "cpu": cpu}
+
+
+def _parse_on_worker(token: str, path: str, data_dir: str, version: str, part: str, **kwargs: Any) -> dict | None:
+    """:func:`parse_file` on a Dask worker that sees the data directory (else None: the server
+    reads the file); the result carries the parse's CPU seconds as ``cpu``."""
+    if not sees_data(data_dir, token):
+        return None
+    cpu: dict[str, float] = {}
+    with thread_cpu(cpu, "parse"):
+        res = parse_file(path, data_dir, version, part, **kwargs)
+    return {**res, "cpu": cpu}
 
 
 def _warm_worker() -> None:
@@ -222,25 +358,43 @@ def _parse_in_child(*args: Any, **kwargs: Any) -> dict:
 
 @dataclass(frozen=True)
 class AcceptedFiles:
-    """An accepted upload."""
+    """An accepted upload (``cpu``: the server's CPU seconds by step, and the workers' as
+    ``worker <step>``, for ``app.metrics``)."""
 
     dataset_id: str
     job_id: str
     loops: list[str]
     files: list[dict]
     replaced: list[str] = field(default_factory=list)
+    cpu: dict[str, float] = field(default_factory=dict)
+
+
+#: ``JobRunner.parse_files``: parse_file's keyword arguments per file -> each result, or None
+#: where the server reads that file itself.
+ParseOnWorkers = Callable[[list[dict]], list[dict | None]]
+
+
+def _too_large(shown: str, n: int, left: int, limit: int) -> str:
+    """The 413 of an upload whose files together pass LOOPSCOPE_MAX_UPLOAD_SAMPLES."""
+    left_of = f"the {left} samples left of the limit of {limit}" if left < limit else f"the limit of {limit}"
+    return (f"file {shown!r}: its loops would hold {n} samples, over {left_of} samples for this upload "
+            "(LOOPSCOPE_MAX_UPLOAD_SAMPLES); export a shorter time range or fewer loops per file")
 
 
 def accept_files(store: Store, data_dir: pathlib.Path, paths: Sequence[tuple[str, pathlib.Path]], *,
                  mapping: Any = None, ts: float | None = None, loop_type: str | None = None,
                  kind: str = "upload", dataset_id: str | None = None,
-                 limits: DataLimits = DataLimits()) -> AcceptedFiles:
+                 limits: DataLimits = DataLimits(), parse_on_workers: ParseOnWorkers | None = None) -> AcceptedFiles:
     """Ingest uploaded files (already fsync'd on disk), store their loops, queue their analysis.
 
     Parameters
     ----------
     paths : sequence of (display name, path)
         The files in upload order; they are deleted once read.
+    parse_on_workers : callable, optional
+        ``JobRunner.parse_files``: files up to ``PARSE_IN_CHILD_BYTES`` are read on the Dask
+        workers, all at once; the server reads those it returns None for, and the larger ones
+        (in a child process). The samples limit is then checked over the files in order.
 
     Raises
     ------
@@ -255,18 +409,42 @@ def accept_files(store: Store, data_dir: pathlib.Path, paths: Sequence[tuple[str
     outcomes: list[dict] = []
     rows: dict[str, dict] = {}
     budget = limits.max_upload_samples
+    cpu: dict[str, float] = {}
+    kwargs = {"name": None, "mapping": mapping, "ts": ts, "loop_type": loop_type,
+              "max_samples": limits.max_loop_samples, "max_gap_s": limits.max_interp_gap_s}
     try:
+        remote: list[dict | None] = [None] * len(paths)
+        if parse_on_workers is not None:
+            small = [i for i, (_, path) in enumerate(paths) if path.stat().st_size <= PARSE_IN_CHILD_BYTES]
+            if small:
+                # each file within the whole upload's budget; their sum is checked below, in order
+                got = parse_on_workers([{"path": str(paths[i][1]), "data_dir": str(data_dir), "version": dataset_id,
+                                         "part": f"part-{i:06d}", **kwargs,
+                                         "max_total_samples": min(budget, PARSE_IN_PROCESS_SAMPLES)} for i in small])
+                for i, res in zip(small, got, strict=True):
+                    remote[i] = res
         for i, (shown, path) in enumerate(paths):
             part = f"part-{i:06d}"
-            kwargs = {"name": None, "mapping": mapping, "ts": ts, "loop_type": loop_type,
-                      "max_samples": limits.max_loop_samples, "max_gap_s": limits.max_interp_gap_s}
             try:
-                if path.stat().st_size > PARSE_IN_CHILD_BYTES:
+                res = remote[i]
+                if res is not None:
+                    for step, s in res.pop("cpu", {}).items():
+                        cpu[f"worker {step}"] = cpu.get(f"worker {step}", 0.0) + s
+                    n = sum(r["n"] for r in res["loops"])
+                    if n > budget:
+                        raise TooLarge(f"{shown}: {_too_large(shown, n, budget, limits.max_upload_samples)}")
+                    if res["too_large"] is not None:
+                        if res["too_large"] > budget:
+                            raise TooLarge(f"{shown}: {_too_large(shown, res['too_large'], budget, limits.max_upload_samples)}")
+                        res = _parse_in_child(str(path), str(data_dir), dataset_id, part, max_total_samples=budget,
+                                              **kwargs)
+                elif path.stat().st_size > PARSE_IN_CHILD_BYTES:
                     res = _parse_in_child(str(path), str(data_dir), dataset_id, part, max_total_samples=budget,
                                           **kwargs)
                 else:
-                    res = parse_file(str(path), str(data_dir), dataset_id, part,
-                                     max_total_samples=min(budget, PARSE_IN_PROCESS_SAMPLES), **kwargs)
+                    with thread_cpu(cpu, "parse"):
+                        res = parse_file(str(path), str(data_dir), dataset_id, part,
+                                         max_total_samples=min(budget, PARSE_IN_PROCESS_SAMPLES), **kwargs)
                     if res["too_large"] is not None and res["too_large"] <= budget:
                         res = _parse_in_child(str(path), str(data_dir), dataset_id, part,
                                               max_total_samples=budget, **kwargs)
@@ -282,13 +460,15 @@ def accept_files(store: Store, data_dir: pathlib.Path, paths: Sequence[tuple[str
         raise
     if not rows:
         raise UnusableData("; ".join(f"{o['file']}: {o['error']}" for o in outcomes) or "no files in the upload")
-    # A loop of a stored name is replaced (its earlier analyses stay in its history): say so.
-    replaced = [name for name in rows if store.get_loop(name) is not None]
-    for o in outcomes:
-        o["notes"] += [f"loop {name!r} already existed: its data were replaced by this file's (earlier analyses "
-                       "stay in its history)" for name in o["loops"] if name in replaced]
-    job_id = store.accept_dataset(dataset_id, outcomes, list(rows.values()), kind=kind)
-    return AcceptedFiles(dataset_id=dataset_id, job_id=job_id, loops=list(rows), files=outcomes, replaced=replaced)
+    with thread_cpu(cpu, "accept"):
+        # A loop of a stored name is replaced (its earlier analyses stay in its history): say so.
+        replaced = [name for name in rows if store.get_loop(name) is not None]
+        for o in outcomes:
+            o["notes"] += [f"loop {name!r} already existed: its data were replaced by this file's (earlier analyses "
+                           "stay in its history)" for name in o["loops"] if name in replaced]
+        job_id = store.accept_dataset(dataset_id, outcomes, list(rows.values()), kind=kind)
+    return AcceptedFiles(dataset_id=dataset_id, job_id=job_id, loops=list(rows), files=outcomes, replaced=replaced,
+                         cpu=cpu)
 
 
 def _account(outcomes: list[dict], rows: dict[str, dict], shown: str, res: dict) -> None:
@@ -460,7 +640,7 @@ class JobRunner:
         processes keep more than one core busy.
     metrics : app.metrics.Metrics or None
     analyse : callable
-        The per-loop task (:func:`analyse_loop`).
+        The per-loop analysis (:func:`analyse_loop`), run on the workers by :func:`run_analysis`.
     poll_s : float
         How often due work is looked for when nothing wakes the runner.
     max_samples : int
@@ -494,10 +674,16 @@ class JobRunner:
         self._nslots = max(threads, processes, 1)
         self._warmups: list[Any] = []
         self.connect_error: str | None = None
+        # Whether every worker sees the data directory (None: not known yet; then data are shipped)
+        self.shared: bool | None = None
+        self._share_token = new_id()
+        self._probed_at = -1e9
+        self._probed_workers: frozenset[str] = frozenset()
 
     # -- life cycle ---------------------------------------------------------------------------
     def start(self, wait_s: float = 60.0) -> None:
         """Connect to Dask and start draining the queue (returns once connected or failed)."""
+        self._write_marker()
         n = self.store.requeue_interrupted()
         if n:
             log.info("resuming %d loop analyses interrupted by a restart", n)
@@ -531,23 +717,89 @@ class JobRunner:
         """Look for work now (after an upload) instead of at the next poll."""
         self._wake.set()
 
+    # -- the shared data directory ----------------------------------------------------------------
+    @property
+    def data_dir(self) -> pathlib.Path:
+        return self.files.root.parent
+
+    def _write_marker(self) -> None:
+        """Write this start's token to the data directory's marker (see :func:`sees_data`)."""
+        from app.store import fsync_dir
+
+        marker = self.data_dir / SHARE_MARKER
+        tmp = marker.with_name(f".tmp-{self._share_token}")
+        tmp.write_text(self._share_token)
+        tmp.replace(marker)
+        fsync_dir(self.data_dir)
+
+    def _probe_share(self) -> None:
+        """Ask every worker whether it sees the data directory; ``shared`` = all of them do.
+
+        Asked again whenever the set of workers changes (a worker that joins without the
+        volume turns the shipping of samples back on)."""
+        if self.client is None:
+            return
+        try:
+            seen = self.client.run(sees_data, str(self.data_dir), self._share_token)
+        except Exception:  # noqa: BLE001 - scheduler trouble: ask again later
+            log.debug("share probe failed", exc_info=True)
+            return
+        self._probed_workers = frozenset(seen)
+        was, self.shared = self.shared, bool(seen) and all(seen.values())
+        if not seen:
+            self.shared = None
+        if self.shared != was:
+            log.info("Dask workers %s the data directory %s: %s", "see" if self.shared else "do not all see",
+                     self.data_dir, "they read the loops' samples themselves" if self.shared else
+                     "the server ships each loop's samples with its task")
+
+    def parse_files(self, calls: list[dict]) -> list[dict | None]:
+        """``parse_file(**call)`` for each call on the Dask workers, all at once and ahead of queued
+        analyses; a result is None where the server must read that file itself (the workers do not
+        see the data directory, none took it within ``PARSE_ON_WORKERS_WAIT_S``, or it failed)."""
+        if not self.shared or self.client is None or not calls:
+            return [None] * len(calls)
+        try:
+            futs = [self.client.submit(_parse_on_worker, self._share_token, pure=False, retries=1,
+                                       priority=PARSE_PRIORITY, key=f"parse-{uuid.uuid4().hex}", **call)
+                    for call in calls]
+        except Exception:  # noqa: BLE001 - scheduler trouble: the server reads the files
+            log.warning("could not hand the upload's files to the workers; reading them here", exc_info=True)
+            return [None] * len(calls)
+        deadline = time.monotonic() + PARSE_ON_WORKERS_WAIT_S
+        out: list[dict | None] = []
+        for f in futs:
+            res = None
+            try:
+                res = f.result(timeout=max(deadline - time.monotonic(), 0.001))
+            except TimeoutError:  # no worker took it in time: the server reads that file
+                f.cancel()
+            except Exception:  # noqa: BLE001 - a lost worker, ...: the server reads that file
+                log.warning("a worker failed to read an uploaded file; reading it here", exc_info=True)
+            out.append(res)
+        return out
+
     def _connect(self) -> None:
+        import dask
         from distributed import Client, LocalCluster
 
         if self.scheduler:
             self.client = Client(self.scheduler, timeout="20s", set_as_default=False)
         elif self.processes > 0:
-            self._cluster = LocalCluster(n_workers=self.processes, threads_per_worker=1, processes=True,
-                                         dashboard_address="127.0.0.1:0", silence_logs=logging.WARNING)
-            self.client = Client(self._cluster, set_as_default=False)
+            with dask.config.set(OWN_CLUSTER_CONFIG):
+                self._cluster = LocalCluster(n_workers=self.processes, threads_per_worker=1, processes=True,
+                                             dashboard_address="127.0.0.1:0", silence_logs=logging.WARNING)
+                self.client = Client(self._cluster, set_as_default=False)
             # import the engine on each worker now, not in the first upload's analyses (kept
             # referenced so that the scheduler does not forget them before they ran)
             self._warmups = [self.client.submit(_warm_worker, workers=[w], pure=False, key=f"warm-{w}")
                              for w in self.client.scheduler_info()["workers"]]
         else:
-            self._cluster = LocalCluster(n_workers=1, threads_per_worker=self.threads, processes=False,
-                                         dashboard_address="127.0.0.1:0", silence_logs=logging.WARNING)
-            self.client = Client(self._cluster, set_as_default=False)
+            with dask.config.set(OWN_CLUSTER_CONFIG):
+                self._cluster = LocalCluster(n_workers=1, threads_per_worker=self.threads, processes=False,
+                                             dashboard_address="127.0.0.1:0", silence_logs=logging.WARNING)
+                self.client = Client(self._cluster, set_as_default=False)
+        self._probe_share()
 
     def scheduler_status(self) -> str:
         """'ok: <address> (<k> workers)' or the reason the scheduler is not usable (a live round trip)."""
@@ -614,11 +866,15 @@ class JobRunner:
         return busy
 
     def _slots(self) -> int:
-        """Worker threads of the cluster (looked up every few seconds: workers come and go)."""
+        """Worker threads of the cluster (looked up every few seconds: workers come and go; a
+        changed set of workers is asked again whether it sees the data directory)."""
         if time.monotonic() - self._slots_at > 5.0:
             self._slots_at = time.monotonic()
             try:
-                self._nslots = max(1, sum(self.client.nthreads().values()))
+                nthreads = self.client.nthreads()
+                self._nslots = max(1, sum(nthreads.values()))
+                if frozenset(nthreads) != self._probed_workers:
+                    self._probe_share()
             except Exception:  # noqa: BLE001 - scheduler trouble: keep the last count
                 pass
         return self._nslots
@@ -626,6 +882,7 @@ class JobRunner:
     def _submit(self, item: dict) -> None:
         rec = self.store.get_loop(item["loop"])
         note = None
+        cpu: dict[str, float] = {}
         try:
             if rec is None:
                 raise LookupError(f"loop {item['loop']!r} is not stored")
@@ -636,24 +893,35 @@ class JobRunner:
                     window_s = longest
                     note = (f"the loop has {rec.n} samples; the service analysed the latest {self.max_samples} "
                             "(LOOPSCOPE_MAX_ANALYSIS_SAMPLES); analyse the whole file with `loopscope analyze`")
-            loop = self.files.loop(rec, window_s=window_s)
+            start = None if window_s is None else rec.t_end - window_s
+            source: Any
+            if self.shared:
+                # the worker reads the samples itself: none pass through the server and the scheduler
+                source = LoopRef(str(self.data_dir), self._share_token, rec, start, rec.t_end)
+            else:
+                with thread_cpu(cpu, "load"):
+                    source = self.files.loop(rec, start=start, end=rec.t_end)
             tuning = self.store.get_tuning(rec.name)
         except Exception as e:  # noqa: BLE001 - the loop's data cannot be read: it fails alone
-            self.store.finish_item(item["id"], item["job_id"], item["loop"], item["kind"], report=None,
-                                   error=f"{type(e).__name__}: {e}", elapsed_s=0.0)
+            self.store.finish_item(item["id"], item["job_id"], item["loop"], item["kind"], report_json=None,
+                                   columns=None, error=f"{type(e).__name__}: {e}", elapsed_s=0.0)
             return
         self.store.start_item(item["id"], item["job_id"])
         try:
             # a supplied tuning only where there is one (analyse hooks take the loop alone)
-            extra = {} if tuning is None else {"tuning": {k: tuning[k] for k in ("Kc", "Ti", "action")}}
-            fut = self.client.submit(self.analyse, loop, **extra, pure=False, retries=2,
-                                     key=f"analyse-{item['id']}-{uuid.uuid4().hex[:8]}")
+            fut = self.client.submit(run_analysis, self.analyse, source,
+                                     None if tuning is None else {k: tuning[k] for k in ("Kc", "Ti", "action")},
+                                     note, pure=False, retries=2, key=f"analyse-{item['id']}-{uuid.uuid4().hex[:8]}")
         except Exception:
             self.store.requeue_item(item["id"])
             raise
         fut.add_done_callback(lambda _f: self._wake.set())  # harvest at once, not at the next poll
-        self._inflight[fut] = {**item, "t_start": float(loop.t0), "note": note,
-                               "t_end": float(loop.t0 + loop.ts * (loop.n - 1))}
+        self._inflight[fut] = item
+        self._count_cpu("server", cpu)
+
+    def _count_cpu(self, process: str, cpu: dict[str, float]) -> None:
+        if self.metrics is not None and cpu:
+            self.metrics.count_cpu(process, cpu)
 
     def _harvest(self, fut: Any, item: dict) -> None:
         try:
@@ -665,20 +933,24 @@ class JobRunner:
                 log.warning("analysis of %r lost (%s); queued again", item["loop"], type(e).__name__)
                 self.store.requeue_item(item["id"])
                 return
-            out = {"report": None, "error": f"{type(e).__name__}: {e} (after {tries} attempts)", "elapsed_s": 0.0}
-        if isinstance(out.get("report"), dict) and "time" not in out["report"]:
-            # an analyse hook other than analyse_loop: the loop's clock added here, the text re-encoded
-            out = {**out, "report": with_plant_time(out["report"], item["t_start"], item["t_end"]),
-                   "report_json": None}
-        if item.get("note") and isinstance(out.get("report"), dict):
-            dq = out["report"].setdefault("data_quality", {})
-            if isinstance(dq, dict):
-                dq["warnings"] = [*list(dq.get("warnings") or []), item["note"]]
-                out = {**out, "report_json": None}  # the worker's text lacks the note
-        self.store.finish_item(item["id"], item["job_id"], item["loop"], item["kind"], report=out["report"],
-                               error=out["error"], elapsed_s=out["elapsed_s"], t_start=item["t_start"],
-                               t_end=item["t_end"], report_json=out.get("report_json"))
+            out = {"report_json": None, "columns": None, "error": f"{type(e).__name__}: {e} (after {tries} attempts)",
+                   "elapsed_s": 0.0, "t_start": None, "t_end": None}
+        if out.get("need_data"):  # a worker without the data directory: ship this loop's samples
+            if self.shared:
+                log.warning("a Dask worker does not see the data directory %s: the server ships the samples",
+                            self.data_dir)
+            self.shared = False
+            self._probed_workers = frozenset()  # asked again at the next look-up of the workers
+            self.store.requeue_item(item["id"])
+            return
+        self._count_cpu("worker", out.get("cpu") or {})
+        cpu: dict[str, float] = {}
+        with thread_cpu(cpu, "store"):
+            self.store.finish_item(item["id"], item["job_id"], item["loop"], item["kind"],
+                                   report_json=out["report_json"], columns=out["columns"], error=out["error"],
+                                   elapsed_s=out["elapsed_s"], t_start=out["t_start"], t_end=out["t_end"])
+        self._count_cpu("server", cpu)
         if self.metrics is not None:
             self.metrics.items.labels("failed" if out["error"] else "done").inc()
-            if out["report"] is not None:
+            if out["report_json"] is not None:
                 self.metrics.analysis_seconds.observe(out["elapsed_s"])

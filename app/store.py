@@ -56,6 +56,7 @@ from engine.types import IngestFlags
 __all__ = [
     "Store",
     "LoopFiles",
+    "analysis_columns",
     "LoopRecord",
     "metadata",
     "fsync_dir",
@@ -238,6 +239,18 @@ def _get(d: Any, *keys: str) -> Any:
             return None
         d = d.get(k)
     return d
+
+
+def analysis_columns(report: dict) -> dict:
+    """The ``analyses`` columns the triage list and the history read, from a report (JSON-safe
+    values: the worker computes them beside the report's text)."""
+    n = _get(report, "n")
+    return {"verdict": _get(report, "verdict"), "cause": _get(report, "cause"),
+            "S": _num(_get(report, "quantification", "S")), "J": _num(_get(report, "quantification", "J")),
+            "period": _num(_get(report, "oscillation", "period")), "probability": _num(_get(report, "probability")),
+            "warnings": to_json(_get(report, "data_quality", "warnings") or []),
+            "marginal_reasons": to_json(_get(report, "marginal_reasons") or []),
+            "n": int(n) if isinstance(n, int | float) and np.isfinite(n) else None}
 
 
 @dataclass(frozen=True)
@@ -530,30 +543,24 @@ class Store:
                          .values(state="running", started_at=t, updated_at=t))
 
     def finish_item(self, item_id: int, job_id: str, loop: str, kind: str, *,
-                    report: dict | None, error: str | None, elapsed_s: float,
-                    t_start: float | None = None, t_end: float | None = None,
-                    report_json: str | None = None) -> int | None:
+                    report_json: str | None, columns: dict | None, error: str | None, elapsed_s: float,
+                    t_start: float | None = None, t_end: float | None = None) -> int | None:
         """Store one loop's analysis (or its error) and advance the job; returns the analysis id.
 
-        ``report_json``: ``to_json(report)`` when the worker encoded it already.
+        ``report_json`` is the report's stored text (``to_json``) and ``columns`` its
+        :func:`analysis_columns`, both made where the report was (on the Dask worker), so
+        that the server never decodes or re-encodes a report; None with ``error``.
         """
         t = now()
         with self.engine.begin() as conn:
             analysis_id = None
-            if report is not None and conn.execute(
+            if report_json is not None and conn.execute(
                     select(loops.c.name).where(loops.c.name == loop)).first() is None:
-                report, error = None, "the loop was deleted during its analysis"  # keep no orphan report
-            if report is not None:
+                report_json, error = None, "the loop was deleted during its analysis"  # keep no orphan report
+            if report_json is not None:
                 res = conn.execute(analyses.insert().values(
-                    loop=loop, job_id=job_id, kind=kind, created_at=t,
-                    verdict=_get(report, "verdict"), cause=_get(report, "cause"),
-                    S=_num(_get(report, "quantification", "S")), J=_num(_get(report, "quantification", "J")),
-                    period=_num(_get(report, "oscillation", "period")),
-                    probability=_num(_get(report, "probability")),
-                    warnings=to_json(_get(report, "data_quality", "warnings") or []),
-                    marginal_reasons=to_json(_get(report, "marginal_reasons") or []),
-                    t_start=t_start, t_end=t_end, n=_get(report, "n"), elapsed_s=elapsed_s,
-                    report=report_json if report_json is not None else to_json(report)))
+                    loop=loop, job_id=job_id, kind=kind, created_at=t, **(columns or analysis_columns({})),
+                    t_start=t_start, t_end=t_end, elapsed_s=elapsed_s, report=report_json))
                 analysis_id = int(res.inserted_primary_key[0])
             conn.execute(update(job_items).where(job_items.c.id == item_id).values(
                 state="failed" if error else "done", error=error, analysis_id=analysis_id))
@@ -816,7 +823,11 @@ class LoopFiles:
         table = pa.table(cols)
         with open(tmp, "wb") as fh:
             # Small row groups: a window read (rolling analysis, series) skips the others.
-            pq.write_table(table, fh, compression="zstd", row_group_size=65536)
+            # zstd level 1 without dictionary pages: plant samples rarely repeat, so the dictionary
+            # attempt only cost CPU (a day at 1 s: 43 -> 16 ms to write, 17 -> 8 ms to read, 12 %
+            # smaller); any Parquet reader reads either.
+            pq.write_table(table, fh, compression="zstd", compression_level=1, use_dictionary=False,
+                           row_group_size=65536)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, final)
@@ -840,9 +851,16 @@ class LoopFiles:
         if end is not None:
             filters.append(("t", "<=", end + 0.5 * rec.ts))
         for f in files:
-            tbl = pq.read_table(f, filters=filters or None)
+            # a whole part is read without filters: pyarrow's filtered read costs more than the mask
+            tbl = pq.read_table(f, filters=filters if start is not None else None)
+            keep = None
+            if end is not None and start is None:
+                t = tbl["t"].to_numpy(zero_copy_only=False)
+                if t.size and float(np.nanmax(t)) > end + 0.5 * rec.ts:
+                    keep = t <= end + 0.5 * rec.ts
             for c in self.COLUMNS:
-                chunks[c].append(tbl[c].to_numpy(zero_copy_only=False).astype(float, copy=False))
+                x = tbl[c].to_numpy(zero_copy_only=False).astype(float, copy=False)
+                chunks[c].append(x if keep is None else x[keep])
         if not files or not any(len(x) for x in chunks["t"]):
             empty = np.zeros(0)
             return {"t0": rec.t0 if start is None else start, "ts": rec.ts,
@@ -860,12 +878,15 @@ class LoopFiles:
             out[c] = v
         return out
 
-    def loop(self, rec: LoopRecord, *, window_s: float | None = None) -> Any:
-        """An ``engine.types.Loop`` of the stored data (the latest ``window_s`` seconds if given)."""
+    def loop(self, rec: LoopRecord, *, window_s: float | None = None, start: float | None = None,
+             end: float | None = None) -> Any:
+        """An ``engine.types.Loop`` of the stored data: the latest ``window_s`` seconds if given, else
+        from ``start``; up to ``end`` if given (the recorded end: not a part appended since)."""
         from engine.types import Loop
 
-        start = None if window_s is None else rec.t_end - window_s
-        s = self.read(rec, start=start)
+        if window_s is not None:
+            start = rec.t_end - window_s
+        s = self.read(rec, start=start, end=end)
         sp = s["sp"] if np.isfinite(s["sp"]).any() else None
         mv = s["mv"] if np.isfinite(s["mv"]).any() else None
         return Loop(pv=s["pv"], op=s["op"], sp=sp, mv=mv, ts=rec.ts, name=rec.name,

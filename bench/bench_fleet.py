@@ -41,6 +41,91 @@ def load() -> str:
     return "load average " + " ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
+def _role(cmdline: list[str]) -> str:
+    """What a process of the service is, from its command line."""
+    text = " ".join(cmdline)
+    if "resource_tracker" in text:
+        return "other"
+    if "forkserver" in text:
+        return "parse child"
+    if "multiprocessing" in text or " worker " in f" {text} " or "dask-worker" in text:
+        return "worker"
+    if " scheduler " in f" {text} ":
+        return "scheduler"
+    return "other"
+
+
+def cpu_seconds(roots: dict[str, int]) -> dict[str, float]:
+    """User+system CPU seconds so far of each root process (by its role) and of every
+    descendant (by :func:`_role`): the service's cost per process type, whatever the load."""
+    import psutil
+
+    out: dict[str, float] = {}
+    for role, pid in roots.items():
+        try:
+            p = psutil.Process(pid)
+            t = p.cpu_times()
+            out[role] = out.get(role, 0.0) + t.user + t.system
+            kids = p.children(recursive=True)
+        except psutil.NoSuchProcess:
+            continue
+        for c in kids:
+            try:
+                t = c.cpu_times()
+                r = role if role in ("worker", "scheduler") else _role(c.cmdline())
+                out[r] = out.get(r, 0.0) + t.user + t.system
+            except psutil.NoSuchProcess:
+                pass
+    return out
+
+
+def settle(roots: dict[str, int], quiet_s: float = 1.0, timeout_s: float = 120.0) -> dict[str, float]:
+    """Wait until the processes stop using CPU (workers warming up), then their CPU seconds."""
+    before = cpu_seconds(roots)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        time.sleep(quiet_s)
+        now = cpu_seconds(roots)
+        if sum(now.values()) - sum(before.values()) < 0.1 * quiet_s:
+            return now
+        before = now
+    return before
+
+
+def cpu_used(before: dict[str, float], after: dict[str, float]) -> dict[str, float]:
+    return {k: after.get(k, 0.0) - before.get(k, 0.0) for k in sorted(set(before) | set(after))}
+
+
+def service_cpu(url: str) -> dict[str, float]:
+    """The service's own CPU accounting (app.metrics, ``GET /metrics``): ``process step`` -> seconds,
+    and ``server thread <kind>`` -> seconds (empty for a server without it)."""
+    import re
+
+    import httpx
+
+    out: dict[str, float] = {}
+    text = httpx.get(f"{url}/metrics", timeout=30).text
+    for m in re.finditer(r'^loopscope_cpu_seconds_total\{process="([^"]+)",step="([^"]+)"\} (\S+)$', text, re.M):
+        out[f"{m[1]} {m[2]}"] = float(m[3])
+    for m in re.finditer(r'^loopscope_server_thread_cpu_seconds\{thread="([^"]+)"\} (\S+)$', text, re.M):
+        out[f"thread {m[1]}"] = float(m[2])
+    return out
+
+
+def print_cpu(used: dict[str, float], steps: dict[str, float], days: float) -> None:
+    """CPU seconds per loop-day by process type (the processes' own counters) and, where the
+    server counts them, by step of the service path and by thread of the server."""
+    total = sum(used.values())
+    parts = ", ".join(f"{k} {v / days:.3f}" for k, v in used.items() if abs(v) > 0.0005)
+    print(f"  CPU s per loop-day (user+sys, from first upload to last verdict): {parts}; total {total / days:.3f}",
+          flush=True)
+    for what in ("server", "worker", "thread"):
+        got = {k[len(what) + 1:]: v for k, v in steps.items() if k.startswith(what + " ") and abs(v) > 0.0005}
+        if got:
+            print(f"    {'server threads' if what == 'thread' else what + ' steps'}: "
+                  + ", ".join(f"{k} {v / days:.3f}" for k, v in got.items()), flush=True)
+
+
 def write_loops(folder: pathlib.Path, k: int, n: int) -> list[pathlib.Path]:
     """k wide CSVs (t, sp, pv, op) of n samples at 1 s: sticky, healthy and disturbed loops in turn."""
     from engine.simulate import PI, Sinusoid, fopdt, simulate_loop
@@ -126,12 +211,18 @@ def main(argv: list[str] | None = None) -> int:
             server = Server(srv, f"sqlite:///{srv / 'loopscope.db'}", admin=token, env=env)
             server.start(timeout=180)
             try:
+                roots = {"server": server.proc.pid}
+                before = settle(roots)
+                steps0 = service_cpu(server.url)
                 out = feed(server.url, token, files, args.batch, args.timeout)
+                used = cpu_used(before, cpu_seconds(roots))
+                steps = cpu_used(steps0, service_cpu(server.url))
             finally:
                 server.stop()
             floor_s = min(floor_s, floor_seconds(files))
             label = (f"service, {procs} worker processes" if procs else "service, in-process threaded worker")
             print_figures(label, out, args.loops, args.samples, floor_s)
+            print_cpu(used, steps, args.loops * args.samples / 86400.0)
             print(f"[{load()}]", flush=True)
             ok = ok and out["pending"] == 0 and "None" not in out["verdicts"]
         return 0 if ok else 1

@@ -27,6 +27,7 @@ from python_multipart.multipart import MultipartParser, parse_options_header
 
 from app.auth import Admin
 from app.jobs import DataLimits, TooLarge, UnusableData, accept_files
+from app.metrics import thread_cpu
 from app.routers import API_PREFIX, ERRORS, SettingsDep, StoreDep
 from app.schemas import DatasetAccepted, FileOutcome, Problem
 
@@ -268,12 +269,14 @@ async def upload(request: Request, store: StoreDep, settings: SettingsDep, _who:
         except Exception:
             raise Refused(400, "bad multipart boundary") from None
         total = 0
+        cpu: dict[str, float] = {}
         try:
             async for chunk in request.stream():
                 total += len(chunk)
                 if total > settings.max_upload_bytes + FRAMING_SLACK:
                     raise Refused(413, f"request body is over the limit of {settings.max_upload_bytes} bytes")
-                parser.write(chunk)
+                with thread_cpu(cpu, "receive"):
+                    parser.write(chunk)
             parser.finalize()
         except (Refused, OSError):  # OSError: a full data disk is a 507 (app.main), not a bad body
             raise
@@ -287,11 +290,14 @@ async def upload(request: Request, store: StoreDep, settings: SettingsDep, _who:
         if not sink.files:
             raise Refused(422, "no 'files' field in the upload; send one or more CSV files as 'files'")
         args = _form_args(sink.fields)
-        request.app.state.metrics.upload_bytes.inc(sink.file_bytes)
+        metrics = request.app.state.metrics
+        metrics.upload_bytes.inc(sink.file_bytes)
+        metrics.count_cpu("server", cpu)
         try:
+            # files are parsed on the Dask workers where they see the data directory
             acc = await run_in_threadpool(functools.partial(
                 accept_files, store, settings.data_dir, sink.files, limits=DataLimits.from_settings(settings),
-                **args))
+                parse_on_workers=request.app.state.runner.parse_files, **args))
         except TooLarge as e:
             raise Refused(413, str(e)) from None
         except UnusableData as e:
@@ -302,7 +308,9 @@ async def upload(request: Request, store: StoreDep, settings: SettingsDep, _who:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
     request.app.state.runner.wake()
-    request.app.state.metrics.jobs.labels("upload").inc()
+    metrics.jobs.labels("upload").inc()
+    metrics.count_cpu("server", {k: v for k, v in acc.cpu.items() if not k.startswith("worker ")})
+    metrics.count_cpu("worker", {k[len("worker "):]: v for k, v in acc.cpu.items() if k.startswith("worker ")})
     return DatasetAccepted(dataset_id=acc.dataset_id, loops=acc.loops, job_id=acc.job_id,
                            files=[FileOutcome(**{**f, "error": f["error"] and api_words(f["error"]),
                                                  "notes": [api_words(n) for n in f["notes"]]})
