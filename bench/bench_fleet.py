@@ -55,13 +55,14 @@ def _role(cmdline: list[str]) -> str:
     return "other"
 
 
-def cpu_seconds(roots: dict[str, int]) -> dict[str, float]:
-    """User+system CPU seconds so far of each root process (by its role) and of every
-    descendant (by :func:`_role`): the service's cost per process type, whatever the load."""
+def cpu_seconds(roots: dict[str, int] | list[tuple[str, int]]) -> dict[str, float]:
+    """User+system CPU seconds so far of each root process (by its role: ``{role: pid}`` or
+    ``[(role, pid), ...]``) and of every descendant (a worker's or the scheduler's as their
+    root's, the server's by :func:`_role`): the service's cost per process type, whatever the load."""
     import psutil
 
     out: dict[str, float] = {}
-    for role, pid in roots.items():
+    for role, pid in (roots.items() if isinstance(roots, dict) else roots):
         try:
             p = psutil.Process(pid)
             t = p.cpu_times()
@@ -79,7 +80,7 @@ def cpu_seconds(roots: dict[str, int]) -> dict[str, float]:
     return out
 
 
-def settle(roots: dict[str, int], quiet_s: float = 1.0, timeout_s: float = 120.0) -> dict[str, float]:
+def settle(roots: dict[str, int] | list[tuple[str, int]], quiet_s: float = 1.0, timeout_s: float = 120.0) -> dict[str, float]:
     """Wait until the processes stop using CPU (workers warming up), then their CPU seconds."""
     before = cpu_seconds(roots)
     deadline = time.monotonic() + timeout_s

@@ -190,7 +190,11 @@ async def upload_phase(url: str, token: str, uploads: int, rows: int, timeout_s:
 
 
 def wait_jobs(url: str, token: str, jobs: list[str], timeout_s: float) -> tuple[float, dict[str, int]]:
-    """Seconds until every job is done or failed, and the count per final state."""
+    """Seconds until every job is done or failed, and the count per final state.
+
+    Jobs are asked in order, up to the first one still open (the queue serves the oldest job
+    first): one request per poll, not one per pending job, so that the poller's own load on the
+    server does not count against the service being measured."""
     import httpx
 
     t = time.perf_counter()
@@ -200,9 +204,12 @@ def wait_jobs(url: str, token: str, jobs: list[str], timeout_s: float) -> tuple[
         while pending and time.perf_counter() - t < timeout_s:
             for j in list(pending):
                 s = c.get(f"/api/v1/jobs/{j}").json()["state"]
-                if s in ("done", "failed"):
-                    states[j] = s
-                    pending.remove(j)
+                if s not in ("done", "failed"):
+                    break
+                states[j] = s
+                pending.remove(j)
+            else:
+                break
             time.sleep(0.25)
         for j in pending:
             states[j] = "timeout"
