@@ -59,6 +59,7 @@ from app.store import (
     Store,
     _clean,
     analysis_columns,
+    fsync_dir,
     loop_key,
     new_id,
     to_json,
@@ -677,7 +678,6 @@ class JobRunner:
         # Whether every worker sees the data directory (None: not known yet; then data are shipped)
         self.shared: bool | None = None
         self._share_token = new_id()
-        self._probed_at = -1e9
         self._probed_workers: frozenset[str] = frozenset()
 
     # -- life cycle ---------------------------------------------------------------------------
@@ -724,8 +724,6 @@ class JobRunner:
 
     def _write_marker(self) -> None:
         """Write this start's token to the data directory's marker (see :func:`sees_data`)."""
-        from app.store import fsync_dir
-
         marker = self.data_dir / SHARE_MARKER
         tmp = marker.with_name(f".tmp-{self._share_token}")
         tmp.write_text(self._share_token)
