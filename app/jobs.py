@@ -89,6 +89,10 @@ PARSE_IN_CHILD_BYTES = 16 * 1024 * 1024
 #: A smaller file whose loops need more samples than this is parsed again in a child: the
 #: server process never grids more (a few sparse rows may stand for millions of samples).
 PARSE_IN_PROCESS_SAMPLES = 2_000_000
+#: Files from this size up are parsed on the workers (when they see the data directory): a day of
+#: 1 s samples is 2.5 MB and 0.2 s of parsing; a smaller file costs the server milliseconds, less
+#: than the round trip to a worker and the wait behind a running analysis.
+PARSE_ON_WORKERS_BYTES = 512 * 1024
 #: How long an upload waits for the workers to parse its files before the server reads the rest
 #: itself (they run ahead of queued analyses, so a free worker takes them within one analysis).
 PARSE_ON_WORKERS_WAIT_S = 60.0
@@ -393,8 +397,8 @@ def accept_files(store: Store, data_dir: pathlib.Path, paths: Sequence[tuple[str
     paths : sequence of (display name, path)
         The files in upload order; they are deleted once read.
     parse_on_workers : callable, optional
-        ``JobRunner.parse_files``: files up to ``PARSE_IN_CHILD_BYTES`` are read on the Dask
-        workers, all at once; the server reads those it returns None for, and the larger ones
+        ``JobRunner.parse_files``: files of ``PARSE_ON_WORKERS_BYTES`` up to ``PARSE_IN_CHILD_BYTES``
+        are read on the Dask workers, all at once; the server reads those it returns None for, and the larger ones
         (in a child process). The samples limit is then checked over the files in order.
 
     Raises
@@ -416,7 +420,8 @@ def accept_files(store: Store, data_dir: pathlib.Path, paths: Sequence[tuple[str
     try:
         remote: list[dict | None] = [None] * len(paths)
         if parse_on_workers is not None:
-            small = [i for i, (_, path) in enumerate(paths) if path.stat().st_size <= PARSE_IN_CHILD_BYTES]
+            small = [i for i, (_, path) in enumerate(paths)
+                     if PARSE_ON_WORKERS_BYTES <= path.stat().st_size <= PARSE_IN_CHILD_BYTES]
             if small:
                 # each file within the whole upload's budget; their sum is checked below, in order
                 got = parse_on_workers([{"path": str(paths[i][1]), "data_dir": str(data_dir), "version": dataset_id,

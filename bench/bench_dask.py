@@ -144,7 +144,15 @@ def main(argv: list[str] | None = None) -> int:
         stop([sched])
         shutil.rmtree(work, ignore_errors=True)
     if 1 in rates and 2 in rates:
-        print(f"  2 workers / 1 worker = {rates[2] / rates[1]:.2f} (target >= 1.8)")
+        print(f"  2 workers / 1 worker = {rates[2] / rates[1]:.2f} (target >= 1.8; wall clock, as loaded as the "
+              "machine was)")
+    if 1 in cpus:
+        # the load-free counterpart from CPU seconds: one worker takes a core and the server and the
+        # scheduler share the other; two workers, the server and the scheduler share both cores
+        w, rest = cpus[1]["worker"], cpus[1]["server"] + cpus[1]["scheduler"]
+        print(f"  on 2 otherwise idle cores these CPU figures allow 2 workers / 1 worker <= "
+              f"{2 * max(w, rest) / (w + rest):.2f} (1 worker: max(W, S + D); 2 workers: (W + S + D) / 2; "
+              f"W {w:.3f}, S + D {rest:.3f} CPU s per loop-day)")
     if cpus:
         k0 = min(cpus)  # the fewest workers: the least contended CPU figures
         w, srv, dsk = cpus[k0]["worker"], cpus[k0]["server"], cpus[k0]["scheduler"]

@@ -118,8 +118,9 @@ def print_cpu(used: dict[str, float], steps: dict[str, float], days: float) -> N
     server counts them, by step of the service path and by thread of the server."""
     total = sum(used.values())
     parts = ", ".join(f"{k} {v / days:.3f}" for k, v in used.items() if abs(v) > 0.0005)
-    print(f"  CPU s per loop-day (user+sys, from first upload to last verdict): {parts}; total {total / days:.3f}",
-          flush=True)
+    print(f"  CPU s per loop-day (user+sys, from first upload to last verdict): {parts}; total {total / days:.3f} "
+          f"(on {os.cpu_count()} otherwise idle cores at best {total / days / (os.cpu_count() or 1):.3f} s per "
+          "loop-day)", flush=True)
     for what in ("server", "worker", "thread"):
         got = {k[len(what) + 1:]: v for k, v in steps.items() if k.startswith(what + " ") and abs(v) > 0.0005}
         if got:

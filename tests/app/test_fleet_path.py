@@ -1,7 +1,8 @@
 """Where the service path's work runs (issue 19.3): the workers read and parse, the server schedules.
 
 Workers that see the server's data directory (the in-process cluster of these tests does)
-parse the uploaded files and read each loop's samples themselves, and the server stores the
+parse the uploaded files (all sizes here: ``PARSE_ON_WORKERS_BYTES`` set to 0) and read each
+loop's samples themselves, and the server stores the
 text and columns they return. Workers that do not see it (``app.jobs.sees_data`` patched to
 say so) get the samples shipped, and the server parses the files: the same loops and
 verdicts either way, and a worker that stops seeing the directory mid-job makes the server
@@ -40,6 +41,7 @@ def _ready(c) -> None:  # noqa: ANN001
 @pytest.mark.parametrize("shared", [True, False], ids=["workers-see-the-data", "samples-shipped"])
 def test_a_sticky_valve_is_found_whoever_reads_the_data(tmp_path: pathlib.Path, db_url: str,
                                                         monkeypatch: pytest.MonkeyPatch, shared: bool) -> None:
+    monkeypatch.setattr("app.jobs.PARSE_ON_WORKERS_BYTES", 0)  # these small files too
     if not shared:
         monkeypatch.setattr("app.jobs.sees_data", lambda *_a: False)
     with app_client(tmp_path, db_url) as c:
@@ -88,9 +90,11 @@ def test_a_worker_that_stops_seeing_the_data_gets_the_samples(tmp_path: pathlib.
         assert c.get("/api/v1/loops/FIC3/report").json()["verdict"] == "stiction"
 
 
-def test_files_parsed_on_the_workers_share_one_samples_limit(tmp_path: pathlib.Path) -> None:
+def test_files_parsed_on_the_workers_share_one_samples_limit(tmp_path: pathlib.Path,
+                                                             monkeypatch: pytest.MonkeyPatch) -> None:
     # each file alone fits LOOPSCOPE_MAX_UPLOAD_SAMPLES, the two together do not: 413 naming the
     # second file, and nothing of the upload is kept
+    monkeypatch.setattr("app.jobs.PARSE_ON_WORKERS_BYTES", 0)
     with app_client(tmp_path, f"sqlite:///{tmp_path / 'l.db'}", max_upload_samples=3000) as c:
         _ready(c)
         assert c.app.state.runner.shared is True
