@@ -150,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
         # the load-free counterpart from CPU seconds: one worker takes a core and the server and the
         # scheduler share the other; two workers, the server and the scheduler share both cores
         w, rest = cpus[1]["worker"], cpus[1]["server"] + cpus[1]["scheduler"]
-        print(f"  on 2 otherwise idle cores these CPU figures allow 2 workers / 1 worker <= "
+        print(f"  on 2 otherwise idle cores these CPU figures predict 2 workers / 1 worker = "
               f"{2 * max(w, rest) / (w + rest):.2f} (1 worker: max(W, S + D); 2 workers: (W + S + D) / 2; "
               f"W {w:.3f}, S + D {rest:.3f} CPU s per loop-day)")
     if cpus:
@@ -161,7 +161,8 @@ def main(argv: list[str] | None = None) -> int:
         limit = "the workers" if bound == 16 / w else ("the server" if bound == 1 / srv else "the scheduler")
         print(f"  16 workers (a bound from the {k0}-worker CPU figures, not a measurement): at most {60 * bound:.0f} "
               f"loop-days/min, limited by {limit} (workers {w:.3f}, server {srv:.3f}, scheduler {dsk:.3f} CPU s per "
-              "loop-day; 16 cores for the workers, one each for server and scheduler, shared data directory)")
+              "loop-day; 16 cores for the workers, one each for server and scheduler, shared data directory); "
+              f"the server caps the cluster from about W / S = {w / max(srv, dsk, 1e-9):.0f} workers")
     return 0
 
 
