@@ -162,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  16 workers (a bound from the {k0}-worker CPU figures, not a measurement): at most {60 * bound:.0f} "
               f"loop-days/min, limited by {limit} (workers {w:.3f}, server {srv:.3f}, scheduler {dsk:.3f} CPU s per "
               "loop-day; 16 cores for the workers, one each for server and scheduler, shared data directory); "
-              f"the server caps the cluster from about W / S = {w / max(srv, dsk, 1e-9):.0f} workers")
+              f"one server (or scheduler) process caps the cluster from about {w / max(srv, dsk, 1e-9):.0f} workers")
     return 0
 
 

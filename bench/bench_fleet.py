@@ -13,7 +13,13 @@ Targets: <= 0.3 s per loop-day (1000 loop-days in under 5 minutes on 2 cores),
     .venv/bin/python bench/bench_fleet.py [--loops 60] [--batch 10] [--samples 86400]
     .venv/bin/python bench/bench_fleet.py --scheduler tcp://127.0.0.1:8786   # a Dask cluster
 
-The load average is printed before and after (the machine is shared).
+The load average is printed before and after (the machine is shared). Wall seconds
+move with the load; CPU seconds much less: per run the CPU seconds per loop-day of
+each process type (server, its worker processes; psutil, from the first upload to
+the last verdict) are printed, with the service's own accounting by step and by
+server thread (``loopscope_cpu_seconds_total`` and
+``loopscope_server_thread_cpu_seconds`` of ``GET /metrics``, app/metrics.py), and
+what that CPU would allow on otherwise idle cores.
 """
 
 from __future__ import annotations
