@@ -14,13 +14,24 @@ ARG PIP_EXTRA_INDEX_URL
 ARG PIP_TRUSTED_HOST
 ARG PIP_DEFAULT_TIMEOUT
 
+# One BLAS thread per process: each process (the app's analyses, every Dask worker) runs one
+# loop at a time and the processes fill the cores (issue 19: two OpenBLAS threads per process
+# cost 2-3x the CPU per loop). The DASK_* settings are app.jobs.OWN_CLUSTER_CONFIG for the
+# separate `dask scheduler` / `dask worker` processes of docker-compose.yml: no statistical
+# profiler, slower housekeeping ticks (measured: scheduler and worker CPU per loop-day halved).
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     NUMBA_CACHE_DIR=/var/cache/loopscope/numba \
     LOOPSCOPE_DATA_DIR=/data/data \
-    LOOPSCOPE_DB=sqlite:////data/loopscope.db
+    LOOPSCOPE_DB=sqlite:////data/loopscope.db \
+    OPENBLAS_NUM_THREADS=1 \
+    OMP_NUM_THREADS=1 \
+    DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False \
+    DASK_DISTRIBUTED__ADMIN__TICK__INTERVAL=1s \
+    DASK_DISTRIBUTED__ADMIN__SYSTEM_MONITOR__INTERVAL=5s \
+    DASK_DISTRIBUTED__WORKER__MEMORY__MONITOR_INTERVAL=500ms
 
 WORKDIR /opt/loopscope
 

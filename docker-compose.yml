@@ -7,7 +7,9 @@
 #   open http://<host>:8000/?token=$LOOPSCOPE_ADMIN_TOKEN
 #
 # The workers run the same image, so engine and Dask versions always match the app.
-# Loop data reach the workers with each task; only the app needs the /data volume.
+# The workers mount the app's /data volume: they then read each loop's samples and parse the
+# uploads themselves (the app checks that they see its data directory; workers that don't
+# get the samples shipped with each task instead).
 #
 # Where no image registry is reachable (CI here) the images come from Debian's
 # packages instead: docker/build-images.sh, then
@@ -67,6 +69,8 @@ services:
     <<: *image
     command: ["dask", "worker", "tcp://scheduler:8786", "--nworkers", "1", "--nthreads", "2",
               "--memory-limit", "4GiB", "--no-dashboard"]
+    volumes:
+      - loopscope-data:/data
     deploy:
       replicas: 2
     healthcheck:  # the image's HEALTHCHECK is the app's; a worker is healthy while it reaches the scheduler
