@@ -290,6 +290,15 @@ class ModelCheckConfig:
         matters (0.05; development, class h seeds 300000-300159: the four
         compressions named gain 0.09-0.57 on validation, the three dropped
         0.00-0.05 and under 0.05 on the test part).
+    still_pv_rel : float
+        A part (validation or test) whose PV spans at most this share of its
+        own magnitude holds one value: its NRMSE is undefined (NaN) and no
+        model is chosen or scored there (1e-9: a quantized PV resting on one
+        lattice value spreads only by floating-point rounding, ~1e-14, while
+        any measured movement is orders above). Development, class h seeds
+        300000-300159: four quantized loops with one value over the
+        validation part read baseline NRMSE 6e7-1e14 (RMS over a rounding-sized
+        std) and two of them named integrating_process on residuals of 1e-7.
     """
 
     fit_fraction: float = 0.7
@@ -348,6 +357,7 @@ class ModelCheckConfig:
     band_fine: tuple[float, int] = (0.02, 2)
     quant_sigma_grid: tuple[float, ...] = (0.0, 0.1, 0.2, 0.3, 0.5, 0.75)
     evidenced_min_gain: float = 0.05
+    still_pv_rel: float = 1e-9
 
     def __post_init__(self) -> None:
         if not 0.3 <= self.fit_fraction <= 0.9:
@@ -448,6 +458,8 @@ class ModelCheck:
         Where the final model's test NRMSE stays above ``UNEXPLAINED_NRMSE``
         after the search, the sentence that says so, with the final residual's
         spectral peak on the fit and validation parts (:func:`unexplained_note`);
+        where PV holds one value over the validation or test part
+        (``still_pv_rel``), the sentence that says no model is scored there;
         "" otherwise.
     """
 
@@ -560,6 +572,19 @@ class _Fitted:
     nrmse_val: float
 
 
+def _moving_std(x: np.ndarray, rel: float) -> float:
+    """std of a part's PV, the NRMSE's denominator; NaN where PV holds one value.
+
+    A part whose PV spans at most ``rel`` of its magnitude (or has no finite
+    sample) carries no movement to score a model against: an RMS over its
+    rounding-sized std would read 1e7-1e14, so its NRMSE is NaN.
+    """
+    x = x[np.isfinite(x)]
+    if x.size < 2 or float(np.ptp(x)) <= rel * float(np.max(np.abs(x))):
+        return float("nan")
+    return float(np.std(x))
+
+
 class _Data:
     """The analysed record, split into fit, validation and test parts."""
 
@@ -575,8 +600,8 @@ class _Data:
         n_fit = self.n_fit
         self.delays = delays
         self.poles = poles
-        self.std_val = float(np.nanstd(split.validation_of(pv))) or 1.0
-        self.std_test = float(np.nanstd(split.test_of(pv))) or 1.0
+        self.std_val = _moving_std(split.validation_of(pv), cfg.still_pv_rel)
+        self.std_test = _moving_std(split.test_of(pv), cfg.still_pv_rel)
         self.k = np.arange(self.n, dtype=float)
         # normal equations from every stride-th row where the period forbids
         # decimating further: the simulation still runs at every sample
@@ -1438,6 +1463,14 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None,
     unexplained = unexplained_note(cur.nrmse, sq.train_of(pv - cur.sim)[_valve_and_burn_in(cur.spec, data)[1]:],
                                    ts, per * ts if np.isfinite(per) else float("nan"),
                                    cfg=cfg)
+    still = [name for name, std in (("validation", data.std_val), ("test", data.std_test)) if not np.isfinite(std)]
+    if still:
+        # where LoopScope cannot tell it says so: a part with one PV value scores no model
+        unexplained = (f"PV holds one value over the {' and '.join(still)} part"
+                       f"{'s' if len(still) > 1 else ''}: no model can be scored there"
+                       + (", so the check names no cause" if "validation" in still else
+                          ", so the test NRMSE is undefined")
+                       + (f"; {unexplained}" if unexplained else ""))
     return ModelCheck(
         baseline=base_step, findings=tuple(findings), final=steps[-1], steps=tuple(steps),
         t=t, t_split=float(t[sq.validation_stop]), t_validation=float(t[n_fit]), pv=pv,
