@@ -552,11 +552,12 @@ def stickslip_ramp_evidence(ss: StickSlipResult, *, sine_pv: bool, cfg: Diagnose
     """
     if sine_pv or ss.scale != 1:
         return None
-    ramps = [ep for ep in ss.episodes if ep.stop - ep.start + 1 >= cfg.ramp_samples
-             and abs(ep.op_travel) >= cfg.ramp_travel]
-    if not ramps:
+    length, travel = ss.columns
+    ramp = (length >= cfg.ramp_samples) & (np.abs(travel) >= cfg.ramp_travel)
+    if not ramp.any():
         return None
-    longest = max(ramps, key=lambda ep: ep.stop - ep.start)
+    # the first of the longest ramps (argmax returns the first maximum)
+    longest = ss.episodes[int(np.argmax(np.where(ramp, length, -1)))]
     return _vote("stickslip_ramp", "stiction", abs(longest.op_travel), cfg.ramp_travel, cfg.direct_weight,
                  f"OP ramped {longest.op_travel:+.3g} % over {longest.stop - longest.start + 1} "
                  f"samples while PV held, then PV jumped {longest.pv_jump:+.3g}")

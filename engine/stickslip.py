@@ -14,6 +14,7 @@ find_stickslip  -- episodes (start, stop, op_travel, pv_jump), their count, the
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numba
 import numpy as np
@@ -157,6 +158,17 @@ class StickSlipResult:
     n_candidates: int = 0
     consistency: float = float("nan")
     scale: int = 1
+
+    @cached_property
+    def columns(self) -> tuple[np.ndarray, np.ndarray]:
+        """The episodes' stuck-phase lengths (samples, ``stop - start + 1``) and
+        OP travels as arrays: read once per result, as the evidence table is
+        rebuilt ~40 times per loop (:func:`engine.diagnose.marginal`) and a
+        day's record holds thousands of episodes."""
+        length = np.fromiter((ep.stop - ep.start + 1 for ep in self.episodes), dtype=np.int64,
+                             count=len(self.episodes))
+        travel = np.fromiter((ep.op_travel for ep in self.episodes), dtype=float, count=len(self.episodes))
+        return length, travel
 
 
 @numba.njit(cache=True)
