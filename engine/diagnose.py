@@ -574,14 +574,20 @@ def _discriminators(op: np.ndarray, pv: np.ndarray, e: np.ndarray, period: float
     return {k: v for k, v in found.items() if v is not None}, ctrl_phase
 
 
+def _slope_window(cycle: float, cfg: DiagnoseConfig) -> int:
+    """The moving mean's length (samples) that smooths a level loop's dPV/dt:
+    ``slope_windows_per_cycle`` per cycle, ``no_period_slope_window`` without one."""
+    return (int(max(cfg.min_slope_window, round(cycle / cfg.slope_windows_per_cycle)))
+            if np.isfinite(cycle) else cfg.no_period_slope_window)
+
+
 def _stickslip(op: np.ndarray, pv: np.ndarray, oscillating: bool, cycle: float, integrating: bool,
                cfg: DiagnoseConfig, failures: dict[str, str]) -> StickSlipResult | None:
     """Stuck-then-slip episodes on PV, or on a level loop's dPV/dt."""
     if integrating:
         # An integrating process: the valve sets PV's rate of change, so the
         # stuck-then-slip pattern shows in dPV/dt (held while OP ramps, then a jump).
-        w = (int(max(cfg.min_slope_window, round(cycle / cfg.slope_windows_per_cycle)))
-             if np.isfinite(cycle) else cfg.no_period_slope_window)
+        w = _slope_window(cycle, cfg)
         dpv = np.convolve(np.diff(pv), np.ones(w) / w, mode="same")
         return _run(failures, "stickslip", find_stickslip, op[1:], dpv,
                     StickSlipConfig(jump_bands=cfg.level_jump_bands))
@@ -818,13 +824,15 @@ def _witness(loop: Loop, op: np.ndarray, pv: np.ndarray, t: _Tests, hf: Hammerst
 
 def _advice(loop: Loop, op: np.ndarray, pv: np.ndarray, sticky: bool, S: float, hf: HammersteinFit | None,
             mc: ModelCheck | None, pv_frozen: bool, cfg: DiagnoseConfig, split: Split,
-            failures: dict[str, str], controller: PI | None = None, vf: ValveReading | None = None
-            ) -> tuple[float, str, CompensationAdvice | None]:
+            failures: dict[str, str], controller: PI | None = None, vf: ValveReading | None = None,
+            osc: OscillationResult | None = None) -> tuple[float, str, CompensationAdvice | None]:
     """J, where it comes from and, for a sticky valve, the compensation advice. A
     sticky valve's slip jump J comes from the valve reading (MV's step at its
     reversals, ``vf``) where MV is given and it read enough of them, else
     from the identification; the identification's process model is the one
-    the advice simulates."""
+    the advice simulates. ``osc``: the oscillation test of the control error,
+    which the advice reads the measured cycle from where it saw the same series
+    (a gap-free record, not a level loop's crossing count) instead of testing again."""
     J = float(mc.J) if mc is not None and mc.S > 0 else float("nan")
     source = "model_check" if np.isfinite(J) else ""
     if hf is not None and np.isfinite(hf.J):
@@ -844,8 +852,11 @@ def _advice(loop: Loop, op: np.ndarray, pv: np.ndarray, sticky: bool, S: float, 
             J, source = float(hf.J), "identification"
     if not (cfg.compensation and np.isfinite(S) and S > 0):
         return J, source, None
+    # diagnose tested the interpolated error (a level loop with its own crossing count):
+    # the same test as the advice's only on a gap-free record of another loop type
+    same = osc is not None and loop.loop_type != "level" and bool(np.isfinite(loop.error).all())
     return J, source, _run(failures, "compensation", advise, loop, fit, controller, S=S,
-                           J=J if np.isfinite(J) else None)
+                           J=J if np.isfinite(J) else None, error_oscillation=osc if same else None)
 
 
 def _valve_stuck(t: _Tests, op: np.ndarray, pv: np.ndarray, cfg: DiagnoseConfig,
@@ -872,10 +883,12 @@ def _rebuilt(t: _Tests, loop: Loop, quality: QualityReport | None, mc: ModelChec
     (for :func:`marginal`; only a level loop's stick-slip detector is re-run, where
     its settings moved)."""
     integrating = loop.loop_type == "level"
-    level_ss = (cfg.level_jump_bands, cfg.slope_windows_per_cycle, cfg.no_period_slope_window)
-    if integrating and level_ss != (base.level_jump_bands, base.slope_windows_per_cycle,
-                                    base.no_period_slope_window):
-        cycle = t.period if np.isfinite(t.period) else t.swing
+    cycle = t.period if np.isfinite(t.period) else t.swing
+    # the detector reads only its window and bands: a setting that moves
+    # neither (the no-period window where a cycle is known; a window that
+    # rounds to the same length) gives the same episodes
+    if integrating and (cfg.level_jump_bands, _slope_window(cycle, cfg)) != (base.level_jump_bands,
+                                                                            _slope_window(cycle, base)):
         t = replace(t, ss=_stickslip(op, pv, t.oscillating, cycle, True, cfg, {}))
     ev = _evidence(t, loop.n, integrating, quality, cfg)
     slip = evi.model_slip_evidence(mc, ctrl_phase=t.ctrl_phase, cfg=cfg) if mc is not None else None
@@ -1011,7 +1024,7 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None, *, controller: PI
     margin = marginal(tuple(ev), cfg, state,
                       rebuild=lambda c: _rebuilt(t, loop, quality, mc, witness, op, pv, cfg, c))
     J, J_source, comp = _advice(loop, op, pv, dec.verdict == "stiction", S, hf, mc, t.pv_frozen, cfg, split, failures,
-                                controller, vf)
+                                controller, vf, t.osc)
     cause = STUCK_CAUSE if t.pv_frozen else _cause(dec.verdict, t.oscillating, mc, t.ctrl_phase, cfg)
     return LoopDiagnosis(loop=loop, verdict=dec.verdict, cause=cause,
                          reason=_with_failures(dec.reason, dec.verdict, failures), score=dec.score,
