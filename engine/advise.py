@@ -34,7 +34,7 @@ from engine import valves
 from engine.compensators import COMPENSATORS, AdaptiveInverse, BacklashInverse, Compensator, Knocker
 from engine.errors import InputError, InsufficientData
 from engine.identify import identify_hammerstein
-from engine.oscillation import detect_oscillation
+from engine.oscillation import OscillationResult, detect_oscillation
 from engine.simulate import (
     PI,
     BatchSimulation,
@@ -288,7 +288,8 @@ class CycleStats:
                       ("var_pv", "var_op", "pv_amplitude", "op_amplitude", "period")})
 
 
-def cycle_stats(error: np.ndarray, op: np.ndarray, ts: float) -> CycleStats:
+def cycle_stats(error: np.ndarray, op: np.ndarray, ts: float, *,
+                error_oscillation: OscillationResult | None = None) -> CycleStats:
     """Var PV/OP, cycle amplitudes and period of one record (see :class:`CycleStats` for the basis).
 
     Parameters
@@ -299,6 +300,10 @@ def cycle_stats(error: np.ndarray, op: np.ndarray, ts: float) -> CycleStats:
         Controller output, %.
     ts : float
         Sampling time, seconds.
+    error_oscillation : OscillationResult, optional
+        ``detect_oscillation(error, ts)`` where the caller already ran it
+        (:func:`engine.diagnose.diagnose` tests the control error first): not
+        run again (a day's record costs ~30 ms per test).
 
     Returns
     -------
@@ -318,7 +323,7 @@ def cycle_stats(error: np.ndarray, op: np.ndarray, ts: float) -> CycleStats:
     var_e = float(np.nanvar(e)) if np.isfinite(e).any() else nan
     var_u = float(np.nanvar(u)) if np.isfinite(u).any() else nan
     try:
-        oe = detect_oscillation(e, ts)
+        oe = detect_oscillation(e, ts) if error_oscillation is None else error_oscillation
         ou = detect_oscillation(u, ts)
     except InputError:  # too short or too gappy for the cycle: its period is unknown
         return CycleStats(var_e, var_u, nan, nan, nan)
@@ -729,6 +734,27 @@ def _radius(process: DiscreteProcess, controller: PI, g: float) -> float:
     return float(np.max(np.abs(np.roots(c))))
 
 
+def _schur_stable(c: np.ndarray) -> bool:
+    """Every root of the polynomial ``c`` (descending powers of z) strictly inside
+    the unit circle: the Schur-Cohn-Jury test (Jury 1964), without the roots.
+
+    Each step takes the reflection coefficient ``k = c[-1] / c[0]`` and reduces the
+    degree by one, ``c_i - k c_{n-i}`` (a Levinson step); the roots all lie
+    inside iff every ``|k| < 1``. O(n^2) flops on vectors, against the O(n^3)
+    companion eigenproblem of :func:`numpy.roots` that a long dead time makes
+    large (a 72-sample delay: degree 76).
+    """
+    a = np.trim_zeros(np.asarray(c, dtype=float), "f")
+    # roots at z = 0 (trailing zeros) are inside; numpy.roots drops them too
+    a = np.trim_zeros(a, "b")
+    while a.size > 1:
+        k = a[-1] / a[0]
+        if not abs(k) < 1.0:
+            return False
+        a = (a - k * a[::-1])[:-1]
+    return True
+
+
 def stability_check(process: DiscreteProcess, controller: PI, *, mismatch: float = 0.3,
                     bounded: bool = True) -> StabilityCheck:
     """Thesis 5.6: is the loop with an approximate inverse stable under mismatch?
@@ -750,31 +776,36 @@ def stability_check(process: DiscreteProcess, controller: PI, *, mismatch: float
     -------
     StabilityCheck
     """
-    # each gain's roots once (the nominal gain is asked for up to four times; a long dead
-    # time makes the characteristic polynomial, and its companion eigenproblem, large)
-    radii: dict[float, float] = {}
+    # The roots of the nominal gain only (its spectral radius is reported); every
+    # other gain asks only whether its roots lie inside the unit circle, which the
+    # Schur-Cohn test answers without the companion eigenproblem (a long dead time
+    # makes it large). Each gain once: the nominal one is asked up to four times.
+    nominal = _radius(process, controller, 1.0)
+    inside: dict[float, bool] = {}
 
-    def radius(g: float) -> float:
+    def stable(g: float) -> bool:
         g = float(g)
-        if g not in radii:
-            radii[g] = _radius(process, controller, g)
-        return radii[g]
+        if g == 1.0:
+            return nominal < 1.0
+        if g not in inside:
+            inside[g] = _schur_stable(_char_poly(process, controller, g))
+        return inside[g]
 
     gs = np.linspace(1.0 - mismatch, 1.0 + mismatch, 7)
-    stable_lin = all(radius(g) < 1.0 for g in gs)
+    stable_lin = all(stable(g) for g in gs)
     gm = float("inf")
     for g in np.geomspace(1.0, 100.0, 60):
-        if radius(g) >= 1.0:
+        if not stable(g):
             gm = float(g)
             break
-    if radius(1.0) >= 1.0:
+    if not stable(1.0):
         gm = 0.0
         for g in np.geomspace(1.0, 0.01, 60):
-            if radius(g) < 1.0:
+            if stable(g):
                 gm = float(g)
                 break
     return StabilityCheck(stable=bool(stable_lin and bounded), gain_margin=gm,
-                          spectral_radius=radius(1.0), mismatch=float(mismatch),
+                          spectral_radius=nominal, mismatch=float(mismatch),
                           bounded=bool(bounded))
 
 
@@ -972,7 +1003,8 @@ def _loop_model(loop: Loop, fit: StictionFit | None, controller: PI | None, S: f
 
 
 def advise(loop: Loop, fit: StictionFit | None, controller: PI | None = None, *, S: float | None = None,
-           J: float | None = None, config: AdviceConfig | None = None) -> CompensationAdvice:
+           J: float | None = None, config: AdviceConfig | None = None,
+           error_oscillation: OscillationResult | None = None) -> CompensationAdvice:
     """Suggested compensator settings and their simulated effect on the loop model.
 
     The loop model is the identified process (``fit``), the valve model of
@@ -1000,6 +1032,10 @@ def advise(loop: Loop, fit: StictionFit | None, controller: PI | None = None, *,
     S, J : float, optional
         Override the fit's stiction (% of span); J unknown (None/NaN) is taken as S/2.
     config : AdviceConfig, optional
+    error_oscillation : OscillationResult, optional
+        ``detect_oscillation(loop.error, loop.ts)`` where the caller already
+        ran it (:func:`engine.diagnose.diagnose`): the measured cycle is read
+        from it (:func:`cycle_stats`), not tested again.
 
     Returns
     -------
@@ -1022,7 +1058,7 @@ def advise(loop: Loop, fit: StictionFit | None, controller: PI | None = None, *,
     5.0
     """
     cfg = config or AdviceConfig()
-    measured = cycle_stats(loop.error, loop.op, float(loop.ts))
+    measured = cycle_stats(loop.error, loop.op, float(loop.ts), error_oscillation=error_oscillation)
     model = _loop_model(loop, fit, controller, S, J, cfg, measured.period)
     S, J, pts, n = model.S, model.J, model.ts, model.n
     process, ctrl = model.process, model.controller
