@@ -223,6 +223,43 @@ def test_a_malformed_stored_loop_model_is_named():
 # ----------------------------------------------------------------------------- the measured loop (issue 18)
 
 
+def test_schur_cohn_test_agrees_with_the_roots():
+    # random real polynomials with roots on both sides of the unit circle, and the
+    # characteristic polynomials of loops with long dead times (the large ones)
+    from engine.advise import _char_poly, _schur_stable
+    from engine.simulate import integrating
+
+    rng = np.random.default_rng(3)
+    polys = []
+    for n in range(1, 80, 3):
+        for _ in range(20):
+            r, th = rng.uniform(0.3, 1.3, n), rng.uniform(0.0, np.pi, n)
+            polys.append(np.real(np.poly(np.concatenate([r * np.exp(1j * th), r * np.exp(-1j * th)]))))
+    for delay in (0.0, 5.0, 40.0, 72.0):
+        for g in np.geomspace(0.1, 20.0, 15):
+            polys.append(_char_poly(fopdt(1.0, 20.0, delay), PI(1.0, 20.0), g))
+            polys.append(_char_poly(integrating(0.02, delay), PI(1.0, 50.0), g))
+    checked = 0
+    for c in polys:
+        radius = float(np.max(np.abs(np.roots(c)))) if np.trim_zeros(c).size > 1 else 0.0
+        if abs(radius - 1.0) > 1e-6:  # on the circle itself the two may round apart
+            assert _schur_stable(c) == (radius < 1.0)
+            checked += 1
+    assert checked > 0.9 * len(polys)
+
+
+def test_cycle_stats_reads_a_handed_oscillation_test():
+    from engine.oscillation import detect_oscillation
+
+    t = np.arange(4000.0)
+    e = 3.0 * np.sin(2 * np.pi * t / 80)
+    op = 50.0 + 5.0 * np.sin(2 * np.pi * t / 80 + 1.0)
+    assert cycle_stats(e, op, 2.0, error_oscillation=detect_oscillation(e, 2.0)) == cycle_stats(e, op, 2.0)
+    # the handed test is what is read (the caller's, not run again): another cycle's period
+    other = detect_oscillation(np.sin(2 * np.pi * t / 50), 2.0)
+    assert cycle_stats(e, op, 2.0, error_oscillation=other).period == pytest.approx(100.0, rel=0.02)
+
+
 def test_cycle_stats_of_a_known_cycle():
     ts = 2.0
     t = np.arange(4000.0)

@@ -162,6 +162,14 @@ def test_a_long_clean_ramp_is_read_as_an_isa_ramp_test():
     assert stickslip_ramp_evidence(ss((ep(10, 80),), scale=4), sine_pv=False, cfg=CFG) is None
 
 
+def test_the_ramp_read_is_the_first_of_the_longest_ramps():
+    # two ramps of the same longest length: the earlier one is read; a longer hold
+    # with too little travel is no ramp
+    r = stickslip_ramp_evidence(ss((ep(10, 200, travel=0.1), ep(300, 90, travel=4.0), ep(500, 90, travel=-6.0),
+                                    ep(700, 70, travel=9.0))), sine_pv=False, cfg=CFG)
+    assert r is not None and r.value == 4.0 and "over 90 samples" in r.reason
+
+
 # ----------------------------------------------------------------------------- model check
 def model_check(*findings: Finding) -> ModelCheck:
     step = ModelStep("baseline", 0.5, E)
