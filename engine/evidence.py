@@ -461,12 +461,21 @@ def mv_holds(op: np.ndarray, mv: np.ndarray, ss_mv: StickSlipResult, cfg: Diagno
     over a fifth of the phase). MV and OP are both % of span and a healthy valve's
     position follows OP, so a "hold" within MV's band while OP moves little more
     than that band is the band, not the valve."""
+    start, stop, _ = ss_mv.columns
+    k = np.maximum(1, (stop - start + 1) // 5)
+    mv, op = np.asarray(mv, dtype=float), np.asarray(op, dtype=float)
     held = 0
-    for ep in ss_mv.episodes:
-        k = max(1, (ep.stop - ep.start + 1) // 5)
-        d_mv = float(np.mean(mv[ep.stop - k + 1:ep.stop + 1]) - np.mean(mv[ep.start:ep.start + k]))
-        d_op = float(np.mean(op[ep.stop - k + 1:ep.stop + 1]) - np.mean(op[ep.start:ep.start + k]))
-        held += bool(abs(d_op) > 0 and abs(d_mv) <= cfg.mv_hold_share * abs(d_op))
+    # one row of k samples per episode end, for each end length k at once (a day's
+    # record: thousands of episodes, a few dozen lengths); each row's mean is
+    # the same pairwise sum as the slice's own
+    for kk in np.unique(k):
+        i = k == kk
+        ends = stop[i] - kk + 1
+        d = {}
+        for name, x in (("mv", mv), ("op", op)):
+            rows = np.lib.stride_tricks.sliding_window_view(x, int(kk))
+            d[name] = np.mean(rows[ends], axis=1) - np.mean(rows[start[i]], axis=1)
+        held += int(np.count_nonzero((np.abs(d["op"]) > 0) & (np.abs(d["mv"]) <= cfg.mv_hold_share * np.abs(d["op"]))))
     return held
 
 
@@ -552,7 +561,8 @@ def stickslip_ramp_evidence(ss: StickSlipResult, *, sine_pv: bool, cfg: Diagnose
     """
     if sine_pv or ss.scale != 1:
         return None
-    length, travel = ss.columns
+    start, stop, travel = ss.columns
+    length = stop - start + 1
     ramp = (length >= cfg.ramp_samples) & (np.abs(travel) >= cfg.ramp_travel)
     if not ramp.any():
         return None

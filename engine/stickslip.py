@@ -160,15 +160,16 @@ class StickSlipResult:
     scale: int = 1
 
     @cached_property
-    def columns(self) -> tuple[np.ndarray, np.ndarray]:
-        """The episodes' stuck-phase lengths (samples, ``stop - start + 1``) and
-        OP travels as arrays: read once per result, as the evidence table is
-        rebuilt ~40 times per loop (:func:`engine.diagnose.marginal`) and a
-        day's record holds thousands of episodes."""
-        length = np.fromiter((ep.stop - ep.start + 1 for ep in self.episodes), dtype=np.int64,
-                             count=len(self.episodes))
-        travel = np.fromiter((ep.op_travel for ep in self.episodes), dtype=float, count=len(self.episodes))
-        return length, travel
+    def columns(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The episodes' starts, stops (int) and OP travels as arrays: read once
+        per result, as the evidence table is rebuilt ~40 times per loop
+        (:func:`engine.diagnose.marginal`) and a day's record holds thousands
+        of episodes."""
+        n = len(self.episodes)
+        start = np.fromiter((ep.start for ep in self.episodes), dtype=np.int64, count=n)
+        stop = np.fromiter((ep.stop for ep in self.episodes), dtype=np.int64, count=n)
+        travel = np.fromiter((ep.op_travel for ep in self.episodes), dtype=float, count=n)
+        return start, stop, travel
 
 
 @numba.njit(cache=True)

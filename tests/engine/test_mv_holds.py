@@ -35,3 +35,22 @@ def test_a_position_that_stays_while_op_travels_is_a_hold():
     held = mv_holds(op, mv, ss, cfg)
     assert held == 3
     assert stickslip_mv_evidence(ss, cfg, held).says == "stiction"
+
+
+def test_holds_are_counted_over_phases_of_many_lengths():
+    # phases of 7 lengths (their end windows differ); MV holds in the even ones and
+    # follows OP in the odd ones; a last phase where OP stays put is no hold either
+    rng = np.random.default_rng(2)
+    op_parts, mv_parts, eps, at = [], [], [], 0
+    lengths = [12, 40, 97, 150, 203, 260, 333] * 3
+    for j, n in enumerate(lengths):
+        ramp = np.linspace(0.0, 1.0 + 0.1 * j, n)
+        op_parts.append(50.0 + ramp)
+        mv_parts.append(50.0 + (0.0 if j % 2 == 0 else 0.95) * ramp + 0.002 * rng.normal(size=n))
+        eps.append(Episode(at, at + n - 1, float(ramp[-1]), 1.0))
+        at += n
+    op_parts.append(np.full(120, 50.0))
+    mv_parts.append(50.0 + 0.002 * rng.normal(size=120))
+    eps.append(Episode(at, at + 119, 0.0, 1.0))
+    op, mv = np.concatenate(op_parts), np.concatenate(mv_parts)
+    assert mv_holds(op, mv, _result(eps), DiagnoseConfig()) == sum(j % 2 == 0 for j in range(len(lengths)))
