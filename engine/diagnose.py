@@ -14,6 +14,7 @@ thresholds (:class:`DiagnoseConfig`) live in :mod:`engine.evidence`.
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any, ParamSpec, TypeVar
@@ -822,6 +823,28 @@ def _witness(loop: Loop, op: np.ndarray, pv: np.ndarray, t: _Tests, hf: Hammerst
                 max_gain_against=cfg.model_witness_max_gain_against)
 
 
+#: The oscillation test's own count of ACF crossings that judge a cycle (its
+#: default, which the advice's cycle statistics use).
+_TEST_MIN_CROSSINGS: int = inspect.signature(detect_oscillation).parameters["min_crossings"].default
+
+
+def _same_cycle_test(loop: Loop, osc: OscillationResult, cfg: DiagnoseConfig) -> bool:
+    """Whether diagnose's oscillation test of the error is the one the advice
+    would run (:func:`engine.advise.cycle_stats`: the raw error, the test's
+    defaults). Diagnose tests the interpolated error: the same series only on
+    a gap-free record. A level loop's test lets fewer crossings
+    (``level_min_crossings``) judge a cycle; that only adds candidates, so the
+    two agree wherever the chosen estimate has none (0) or enough for the
+    default: a candidate that fewer crossings admit either is the chosen one
+    or lost the choice to it."""
+    if not bool(np.isfinite(loop.error).all()):
+        return False
+    if loop.loop_type != "level":
+        return True
+    return cfg.level_min_crossings <= _TEST_MIN_CROSSINGS and (osc.n_crossings == 0
+                                                               or osc.n_crossings >= _TEST_MIN_CROSSINGS)
+
+
 def _advice(loop: Loop, op: np.ndarray, pv: np.ndarray, sticky: bool, S: float, hf: HammersteinFit | None,
             mc: ModelCheck | None, pv_frozen: bool, cfg: DiagnoseConfig, split: Split,
             failures: dict[str, str], controller: PI | None = None, vf: ValveReading | None = None,
@@ -831,8 +854,8 @@ def _advice(loop: Loop, op: np.ndarray, pv: np.ndarray, sticky: bool, S: float, 
     reversals, ``vf``) where MV is given and it read enough of them, else
     from the identification; the identification's process model is the one
     the advice simulates. ``osc``: the oscillation test of the control error,
-    which the advice reads the measured cycle from where it saw the same series
-    (a gap-free record, not a level loop's crossing count) instead of testing again."""
+    which the advice reads the measured cycle from where it is the same test
+    (:func:`_same_cycle_test`) instead of testing again."""
     J = float(mc.J) if mc is not None and mc.S > 0 else float("nan")
     source = "model_check" if np.isfinite(J) else ""
     if hf is not None and np.isfinite(hf.J):
@@ -852,9 +875,7 @@ def _advice(loop: Loop, op: np.ndarray, pv: np.ndarray, sticky: bool, S: float, 
             J, source = float(hf.J), "identification"
     if not (cfg.compensation and np.isfinite(S) and S > 0):
         return J, source, None
-    # diagnose tested the interpolated error (a level loop with its own crossing count):
-    # the same test as the advice's only on a gap-free record of another loop type
-    same = osc is not None and loop.loop_type != "level" and bool(np.isfinite(loop.error).all())
+    same = osc is not None and _same_cycle_test(loop, osc, cfg)
     return J, source, _run(failures, "compensation", advise, loop, fit, controller, S=S,
                            J=J if np.isfinite(J) else None, error_oscillation=osc if same else None)
 

@@ -260,6 +260,38 @@ def test_cycle_stats_reads_a_handed_oscillation_test():
     assert cycle_stats(e, op, 2.0, error_oscillation=other).period == pytest.approx(100.0, rel=0.02)
 
 
+def test_a_level_loops_oscillation_test_is_the_advices_where_diagnose_says_so():
+    # diagnose hands a level loop's test (fewer crossings judge a cycle) to the advice
+    # only where the chosen estimate has 0 or the default's crossings: there the
+    # default test must give the same result, field for field
+    import dataclasses
+    import importlib
+
+    from engine.evidence import DiagnoseConfig
+    from engine.oscillation import detect_oscillation
+
+    dg = importlib.import_module("engine.diagnose")
+    cfg = DiagnoseConfig()
+    rng = np.random.default_rng(5)
+    t = np.arange(3000.0)
+    handed = kept = 0
+    for period in (150.0, 400.0, 700.0, 900.0, 1100.0, 1400.0, 2000.0):
+        for noise in (0.05, 0.5, 2.0):
+            for shape in (np.sin, lambda x: np.sign(np.sin(x))):
+                e = shape(2 * np.pi * t / period + rng.uniform(0, 6)) + noise * rng.standard_normal(t.size)
+                e = e + 0.3 * np.cumsum(rng.standard_normal(t.size)) / 30
+                level = detect_oscillation(e, 1.0, min_crossings=cfg.level_min_crossings)
+                loop = Loop(pv=-e, op=50 + e, ts=1.0, loop_type="level")
+                if dg._same_cycle_test(loop, level, cfg):
+                    handed += 1
+                    default = dataclasses.astuple(detect_oscillation(e, 1.0))
+                    assert all(a == b or (isinstance(a, float) and np.isnan(a) and np.isnan(b))
+                               for a, b in zip(dataclasses.astuple(level), default, strict=True))
+                else:
+                    kept += 1
+    assert handed > 10 and kept > 0  # both sides of the rule are exercised
+
+
 def test_cycle_stats_of_a_known_cycle():
     ts = 2.0
     t = np.arange(4000.0)
