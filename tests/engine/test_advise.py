@@ -223,6 +223,75 @@ def test_a_malformed_stored_loop_model_is_named():
 # ----------------------------------------------------------------------------- the measured loop (issue 18)
 
 
+def test_schur_cohn_test_agrees_with_the_roots():
+    # random real polynomials with roots on both sides of the unit circle, and the
+    # characteristic polynomials of loops with long dead times (the large ones)
+    from engine.advise import _char_poly, _schur_stable
+    from engine.simulate import integrating
+
+    rng = np.random.default_rng(3)
+    polys = []
+    for n in range(1, 80, 3):
+        for _ in range(20):
+            r, th = rng.uniform(0.3, 1.3, n), rng.uniform(0.0, np.pi, n)
+            polys.append(np.real(np.poly(np.concatenate([r * np.exp(1j * th), r * np.exp(-1j * th)]))))
+    for delay in (0.0, 5.0, 40.0, 72.0):
+        for g in np.geomspace(0.1, 20.0, 15):
+            polys.append(_char_poly(fopdt(1.0, 20.0, delay), PI(1.0, 20.0), g))
+            polys.append(_char_poly(integrating(0.02, delay), PI(1.0, 50.0), g))
+    checked = 0
+    for c in polys:
+        radius = float(np.max(np.abs(np.roots(c)))) if np.trim_zeros(c).size > 1 else 0.0
+        if abs(radius - 1.0) > 1e-6:  # on the circle itself the two may round apart
+            assert _schur_stable(c) == (radius < 1.0)
+            checked += 1
+    assert checked > 0.9 * len(polys)
+
+
+def test_cycle_stats_reads_a_handed_oscillation_test():
+    from engine.oscillation import detect_oscillation
+
+    t = np.arange(4000.0)
+    e = 3.0 * np.sin(2 * np.pi * t / 80)
+    op = 50.0 + 5.0 * np.sin(2 * np.pi * t / 80 + 1.0)
+    assert cycle_stats(e, op, 2.0, error_oscillation=detect_oscillation(e, 2.0)) == cycle_stats(e, op, 2.0)
+    # the handed test is what is read (the caller's, not run again): another cycle's period
+    other = detect_oscillation(np.sin(2 * np.pi * t / 50), 2.0)
+    assert cycle_stats(e, op, 2.0, error_oscillation=other).period == pytest.approx(100.0, rel=0.02)
+
+
+def test_a_level_loops_oscillation_test_is_the_advices_where_diagnose_says_so():
+    # diagnose hands a level loop's test (fewer crossings judge a cycle) to the advice
+    # only where the chosen estimate has 0 or the default's crossings: there the
+    # default test must give the same result, field for field
+    import dataclasses
+    import importlib
+
+    from engine.evidence import DiagnoseConfig
+    from engine.oscillation import detect_oscillation
+
+    dg = importlib.import_module("engine.diagnose")
+    cfg = DiagnoseConfig()
+    rng = np.random.default_rng(5)
+    t = np.arange(3000.0)
+    handed = kept = 0
+    for period in (150.0, 400.0, 700.0, 900.0, 1100.0, 1400.0, 2000.0):
+        for noise in (0.05, 0.5, 2.0):
+            for shape in (np.sin, lambda x: np.sign(np.sin(x))):
+                e = shape(2 * np.pi * t / period + rng.uniform(0, 6)) + noise * rng.standard_normal(t.size)
+                e = e + 0.3 * np.cumsum(rng.standard_normal(t.size)) / 30
+                level = detect_oscillation(e, 1.0, min_crossings=cfg.level_min_crossings)
+                loop = Loop(pv=-e, op=50 + e, ts=1.0, loop_type="level")
+                if dg._same_cycle_test(loop, level, cfg):
+                    handed += 1
+                    default = dataclasses.astuple(detect_oscillation(e, 1.0))
+                    assert all(a == b or (isinstance(a, float) and np.isnan(a) and np.isnan(b))
+                               for a, b in zip(dataclasses.astuple(level), default, strict=True))
+                else:
+                    kept += 1
+    assert handed > 10 and kept > 0  # both sides of the rule are exercised
+
+
 def test_cycle_stats_of_a_known_cycle():
     ts = 2.0
     t = np.arange(4000.0)
