@@ -32,7 +32,7 @@ from engine.model_check import ModelCheck, check_model
 from engine.oscillation import OscillationResult, detect_oscillation
 from engine.probability import STICTION_MODEL, ProbabilityModel, stiction_probability
 from engine.quality import QualityReport, assess_quality
-from engine.quantify import QuantResult, quantify
+from engine.quantify import QuantResult, quantify, reversal_travel
 from engine.series import fill_gaps
 from engine.simulate import PI
 from engine.split import Split, make_split
@@ -86,7 +86,8 @@ class LoopDiagnosis:
         Stiction size (% of span) and slip jump (NaN where unknown).
     S_source : str
         Where S comes from: "identification" (the Hammerstein fit refined the
-        ellipse/cluster estimate), "ellipse_cluster" (thesis 4.5), "stickslip_mv",
+        ellipse/cluster estimate), "ellipse_cluster" (thesis 4.5), "pv_reversals" (OP travel
+        from OP's reversals to PV's, thesis 3.4.2), "stickslip_mv",
         "stickslip" (episodes' OP travel), "model_check", or "" (no S).
     J_source : str
         Where J comes from: "identification" (the Hammerstein fit, with the
@@ -675,7 +676,8 @@ def _part_oscillation(loop: Loop, e: np.ndarray, part: slice, cfg: DiagnoseConfi
 
 
 def _seed_quantification(loop: Loop, op: np.ndarray, pv: np.ndarray, e: np.ndarray,
-                         osc_fit: OscillationResult | None, cfg: DiagnoseConfig, split: Split) -> QuantResult | None:
+                         osc_fit: OscillationResult | None, cfg: DiagnoseConfig,
+                         split: Split) -> tuple[QuantResult | None, float]:
     """The ellipse/cluster quantification (thesis 4.5) without the test part
     (``osc_fit``: the oscillation test on the fit part).
 
@@ -687,6 +689,10 @@ def _seed_quantification(loop: Loop, op: np.ndarray, pv: np.ndarray, e: np.ndarr
     bicoherence band would carry the test part into S. Only whether it runs
     is the detection's (the caller's: a whole-record quantification exists,
     the loop oscillates).
+
+    Also the OP travel from OP's reversals to PV's on the same part and
+    cycle (:func:`engine.quantify.reversal_travel`; NaN where it reads too
+    few half cycles).
     """
     for part in (split.fit, split.train):
         osc = osc_fit if part == split.fit else _part_oscillation(loop, e, part, cfg)
@@ -695,8 +701,9 @@ def _seed_quantification(loop: Loop, op: np.ndarray, pv: np.ndarray, e: np.ndarr
             continue
         quant = _run({}, "quantification_fit", quantify, op[part], pv[part], loop.ts, period)
         if quant is not None:
-            return quant
-    return None
+            travel = _run({}, "pv_reversals", reversal_travel, op[part], pv[part], period)
+            return quant, float(travel) if travel is not None else float("nan")
+    return None, float("nan")
 
 
 def _initial_size(loop: Loop, op: np.ndarray, pv: np.ndarray, e: np.ndarray, mv: np.ndarray | None,
@@ -719,9 +726,15 @@ def _initial_size(loop: Loop, op: np.ndarray, pv: np.ndarray, e: np.ndarray, mv:
     ss_counts = any(x.test in ("stickslip", "stickslip_ramp") and x.says == "stiction" for x in ev)
     episodes = bool(t.ss is not None and t.ss.count and ss_counts)
     osc_fit = _part_oscillation(loop, e, split.fit, cfg) if t.quant is not None or episodes else None
-    quant_fit = _seed_quantification(loop, op, pv, e, osc_fit, cfg, split) if t.quant is not None else None
+    quant_fit, travel = (_seed_quantification(loop, op, pv, e, osc_fit, cfg, split) if t.quant is not None
+                         else (None, float("nan")))
     S = float(quant_fit.S) if quant_fit is not None else float("nan")
     source = "ellipse_cluster" if np.isfinite(S) else ""
+    if np.isfinite(travel) and travel > 0:
+        # the valve slips where OP has travelled S from its turn, and PV turns
+        # after it: the fundamental's chord at mean PV (the ellipse) reads the
+        # band short wherever PV lags (engine.quantify.reversal_travel)
+        S, source = travel, "pv_reversals"
     fit = split.fit
     if vf is not None and vf.usable:
         # the measured valve position shows the band itself: no process
@@ -759,7 +772,10 @@ def _refine_size(loop: Loop, op: np.ndarray, pv: np.ndarray, S: float, S_source:
     # test part changes nothing fitted.
     gap_free = bool(np.isfinite(split.train_of(loop.op)).all() and np.isfinite(split.train_of(loop.pv)).all())
     S_id, J_id = float(hf.S), float(hf.J)
-    if gap_free and np.isfinite(S_id) and S_id > 0 and J_id >= cfg.refine_min_j_ratio * S_id:
+    # the J ~ 0 minimum was reached from the ellipse's narrow seed; from the
+    # OP travel to PV's reversals the fit's S holds there too (refine_min_j_ratio)
+    slipped = J_id >= cfg.refine_min_j_ratio * S_id or S_source == "pv_reversals"
+    if gap_free and np.isfinite(S_id) and S_id > 0 and slipped:
         # The fundamental-only ellipse reads a sharp PV-OP parallelogram
         # narrow (20-35 % short on slow self-regulating loops); the valve
         # model fitted on the fit part measures the band itself.

@@ -278,7 +278,11 @@ class DiagnoseConfig:
         :func:`engine.diagnose.diagnose`). Measured on 60 simulated slow FOPDT and
         second-order loops: median |S error| 24 % (ellipse/cluster) -> 14 %,
         within 20 % on 38 instead of 5; on the 10 thesis Table 4.5/4.6 cases
-        median 4 % -> 0.2 %, every case within 1 % (4a32671).
+        median 4 % -> 0.2 %, every case within 1 % (4a32671). Not applied
+        where the identification started from the OP travel to PV's
+        reversals ("pv_reversals"): from that seed its S was within 15 % on
+        11 of 17 development loops where J < 0.2 S, the seed's on 6
+        (bench/dev_quant.py --per-class 16 --friction-per-cell 3).
     model_check : bool
         Run the model check (Hammerstein fit, J, causes of misfit).
     compensation : bool

@@ -7,6 +7,7 @@ most_regular_segment    -- window of the filtered OP with the most regular oscil
 fit_ellipse             -- direct least-squares ellipse fit (Fitzgibbon 1999; Halir-Flusser 1998)
 apparent_stiction       -- thesis eq. 4.11: width of the ellipse along OP at mean PV
 strip_clusters          -- fuzzy c-means of the strip along mean PV (thesis 4.5.2, eq. 4.12)
+reversal_travel         -- OP travel from OP's reversal to PV's, per half cycle (thesis 3.4.2, 4.5)
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
+from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
 from engine.bicoherence import filter_band
 from engine.errors import InputError, InsufficientData
@@ -28,6 +30,7 @@ __all__ = [
     "fit_ellipse",
     "most_regular_segment",
     "quantify",
+    "reversal_travel",
     "strip_clusters",
 ]
 
@@ -575,3 +578,66 @@ def quantify(
         pv_f=pvf[s0:s1] + ymean,
         cluster_centres=centres + np.array([xmean, ymean]),
     )
+
+
+# ----------------------------------------------------------------------------- reversal travel
+def reversal_travel(op: ArrayLike, pv: ArrayLike, period_samples: float, *, max_harmonic: float = 6.0,
+                    min_half_cycles: int = 4) -> float:
+    """Apparent stiction as the OP travel from OP's reversal to PV's, the
+    median over the cycle's half cycles (thesis 3.4.2: the valve sticks at
+    OP's reversal and slips after OP has travelled S; PV turns once it has).
+
+    For each half cycle of PV's fundamental (between two crossings of its
+    mean), PV's reversal is its extreme in the low-passed PV (band
+    ``[0.3, max_harmonic] x f0``, which keeps the cycle's corners); the OP
+    travel is the largest distance of the low-passed OP, over the half period
+    before it, from its value there (OP's turn to PV's turn).
+
+    Why not the ellipse's width at mean PV (eq. 4.11): the chord at mean PV is
+    S only when PV crosses its mean as the valve slips. With a lag PV keeps
+    moving after the slip and crosses its mean later, when OP has turned back:
+    the fundamental's chord reads S short (median -47 % on the development
+    loops without MV, bench/dev_quant.py), while PV's reversal, which follows
+    the slip by the process's response only, reads it within 15 % on first-
+    order loops and high by the OP travel during that response on lagging and
+    integrating ones.
+
+    Returns NaN where fewer than ``min_half_cycles`` half cycles are seen.
+
+    """
+    x = np.asarray(op, dtype=float)
+    y = np.asarray(pv, dtype=float)
+    if np.ndim(x) != 1 or x.shape != y.shape:
+        raise InputError(f"op and pv must be 1-D of the same length, got shapes {np.shape(x)} and {np.shape(y)}")
+    T = float(period_samples)
+    if not (np.isfinite(T) and T >= 4.0):
+        raise InputError(f"period_samples must be a finite number >= 4, got {period_samples!r}")
+    if x.size < max(64, 2 * T):
+        return float("nan")
+    xf, _ = prepare_series(x, "op", min_samples=64, detrend=True)
+    yf, _ = prepare_series(y, "pv", min_samples=64, detrend=True)
+    f0 = 1.0 / T
+    band = (0.3 * f0, min(0.5, max_harmonic * f0))
+    xl = bandpass(xf, band)
+    yl = bandpass(yf, band)
+    z = np.ceil(zero_crossings(bandpass(yf, (0.6 * f0, min(0.5, 1.6 * f0))))).astype(int)
+    z = z[(z > 0) & (z < x.size)]
+    if z.size < min_half_cycles + 1:
+        return float("nan")
+    # PV's reversal in each half cycle: the first sample where |PV| reaches
+    # the half cycle's maximum (segment maxima by reduceat, no per-sample loop)
+    ay = np.abs(yl)
+    seg_max = np.maximum.reduceat(ay, z)[:-1]
+    seg_id = np.repeat(np.arange(z.size - 1), np.diff(z))
+    idx = np.arange(z[0], z[-1])
+    hit = idx[ay[z[0]:z[-1]] >= seg_max[seg_id]]
+    tp = hit[np.r_[True, np.diff(seg_id[hit - z[0]]) > 0]]
+    # OP's travel over the half period before it: sliding max/min of OP
+    h = max(2, int(round(T / 2)))
+    # the window [i - h + 1, i] ends at the sample; near the start it is cut
+    # short (mode "nearest" repeats the first sample)
+    end = h // 2 - h + 1
+    hi = maximum_filter1d(xl, h, origin=end, mode="nearest")
+    lo = minimum_filter1d(xl, h, origin=end, mode="nearest")
+    travel = np.maximum(hi[tp] - xl[tp], xl[tp] - lo[tp])
+    return float(np.median(travel))
