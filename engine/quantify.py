@@ -587,8 +587,8 @@ def reversal_travel(op: ArrayLike, pv: ArrayLike, period_samples: float, *, max_
     median over the cycle's half cycles (thesis 3.4.2: the valve sticks at
     OP's reversal and slips after OP has travelled S; PV turns once it has).
 
-    For each half cycle of PV's fundamental (between two crossings of its
-    mean), PV's reversal is its extreme in the low-passed PV (band
+    For each half cycle of PV (between two crossings of its mean, with
+    hysteresis), PV's reversal is its extreme in the low-passed PV (band
     ``[0.3, max_harmonic] x f0``, which keeps the cycle's corners); the OP
     travel is the largest distance of the low-passed OP, over the half period
     before it, from its value there (OP's turn to PV's turn).
@@ -616,12 +616,24 @@ def reversal_travel(op: ArrayLike, pv: ArrayLike, period_samples: float, *, max_
         return float("nan")
     xf, _ = prepare_series(x, "op", min_samples=64, detrend=True)
     yf, _ = prepare_series(y, "pv", min_samples=64, detrend=True)
+    # A slow cycle needs no more than ~32 samples a period for its corners
+    # (6 f0 then sits at <= 0.19 cycles/sample, where a block mean keeps 94 %
+    # of it): block means cut the FFTs' length by q.
+    q = max(1, int(T // 32))
+    if q > 1:
+        m = xf.size // q * q
+        xf = xf[:m].reshape(-1, q).mean(axis=1)
+        yf = yf[:m].reshape(-1, q).mean(axis=1)
+        T /= q
     f0 = 1.0 / T
     band = (0.3 * f0, min(0.5, max_harmonic * f0))
     xl = bandpass(xf, band)
     yl = bandpass(yf, band)
-    z = np.ceil(zero_crossings(bandpass(yf, (0.6 * f0, min(0.5, 1.6 * f0))))).astype(int)
-    z = z[(z > 0) & (z < x.size)]
+    # PV's half cycles: its sign changes between samples beyond half its std
+    # (the hysteresis keeps noise at a crossing from splitting a half cycle)
+    far = np.flatnonzero(np.abs(yl) > 0.5 * np.std(yl))
+    sg = yl[far] > 0
+    z = far[1:][sg[1:] != sg[:-1]]
     if z.size < min_half_cycles + 1:
         return float("nan")
     # PV's reversal in each half cycle: the first sample where |PV| reaches
