@@ -47,7 +47,8 @@ _BASE = {"margin": {"l": 55, "r": 15, "t": 20, "b": 45},
 #: Where a reported S or J comes from (report keys quantification.S_source, J_source).
 SOURCES = {"identification": "Hammerstein fit", "ellipse_cluster": "ellipse + cluster",
            "stickslip_mv": "valve position episodes", "stickslip": "stuck-then-slip episodes",
-           "model_check": "model check", "mv_reversals": "OP travel at the valve position's reversals"}
+           "model_check": "model check", "mv_reversals": "OP travel at the valve position's reversals",
+           "pv_reversals": "OP travel to PV's reversals"}
 
 
 def _finite(x: Any) -> bool:

@@ -44,7 +44,7 @@ def test_contract_keys_and_json():
     assert r["verdict"] in ("stiction", "no_stiction", "inconclusive")
     # beside the contract: where S comes from
     assert r["quantification"]["S_source"] in ("identification", "ellipse_cluster", "stickslip_mv", "stickslip",
-                                               "model_check", "mv_reversals")
+                                               "model_check", "mv_reversals", "pv_reversals")
     assert r["oscillation"]["swing_period"] is None  # a regular cycle, not an unconfirmed swing
     json.dumps(r, allow_nan=False)
 
