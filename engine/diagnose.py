@@ -730,10 +730,12 @@ def _initial_size(loop: Loop, op: np.ndarray, pv: np.ndarray, e: np.ndarray, mv:
                          else (None, float("nan")))
     S = float(quant_fit.S) if quant_fit is not None else float("nan")
     source = "ellipse_cluster" if np.isfinite(S) else ""
-    if np.isfinite(travel) and travel > 0:
+    if np.isfinite(travel) and travel > 0 and not S >= cfg.ellipse_min_travel_share * travel:
         # the valve slips where OP has travelled S from its turn, and PV turns
         # after it: the fundamental's chord at mean PV (the ellipse) reads the
-        # band short wherever PV lags (engine.quantify.reversal_travel)
+        # band short wherever PV lags (engine.quantify.reversal_travel); a
+        # chord near the travel is a fast loop's, where the travel holds the
+        # dead time's OP travel too
         S, source = travel, "pv_reversals"
     fit = split.fit
     if vf is not None and vf.usable:

@@ -283,6 +283,15 @@ class DiagnoseConfig:
         reversals ("pv_reversals"): from that seed its S was within 15 % on
         11 of 17 development loops where J < 0.2 S, the seed's on 6
         (bench/dev_quant.py --per-class 16 --friction-per-cell 3).
+    ellipse_min_travel_share : float
+        Without MV the ellipse/cluster S (thesis 4.5) seeds the
+        identification where it is at least this share of the OP travel to
+        PV's reversals (engine.quantify.reversal_travel), else that travel
+        does. A chord at mean PV near the travel is a fast loop's (the
+        thesis loop: 0.79-0.94, the ellipse within 8 % of S and the travel
+        13-33 % high by the OP travel over the dead time); a lagging loop's
+        chord reads S short (0.3-0.6 of the travel, which is within 15 % on
+        first-order loops; tests/engine/test_quantify_travel.py).
     model_check : bool
         Run the model check (Hammerstein fit, J, causes of misfit).
     compensation : bool
@@ -334,6 +343,7 @@ class DiagnoseConfig:
     model_witness_max_gain_against: float = 0.02
     model_witness_weight: float = 1.0
     refine_min_j_ratio: float = 0.2
+    ellipse_min_travel_share: float = 0.75
     model_check: bool = True
     compensation: bool = True
 

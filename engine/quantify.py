@@ -590,8 +590,8 @@ def reversal_travel(op: ArrayLike, pv: ArrayLike, period_samples: float, *, max_
     For each half cycle of PV (between two crossings of its mean, with
     hysteresis), PV's reversal is its extreme in the low-passed PV (band
     ``[0.3, max_harmonic] x f0``, which keeps the cycle's corners); the OP
-    travel is the largest distance of the low-passed OP, over the half period
-    before it, from its value there (OP's turn to PV's turn).
+    travel is the low-passed OP's distance there from its last turn (its
+    extreme, in the period before, opposite to the way it moves).
 
     Why not the ellipse's width at mean PV (eq. 4.11): the chord at mean PV is
     S only when PV crosses its mean as the valve slips. With a lag PV keeps
@@ -644,12 +644,20 @@ def reversal_travel(op: ArrayLike, pv: ArrayLike, period_samples: float, *, max_
     idx = np.arange(z[0], z[-1])
     hit = idx[ay[z[0]:z[-1]] >= seg_max[seg_id]]
     tp = hit[np.r_[True, np.diff(seg_id[hit - z[0]]) > 0]]
-    # OP's travel over the half period before it: sliding max/min of OP
-    h = max(2, int(round(T / 2)))
+    # OP's travel from its last turn: OP rising at PV's turn turned at its
+    # lowest point of the period before (falling: its highest). A full
+    # period's window holds that turn however far PV lags (a half period
+    # misses it on a fast cycle whose dead time is a large share of it).
+    h = max(2, int(round(T)))
     # the window [i - h + 1, i] ends at the sample; near the start it is cut
     # short (mode "nearest" repeats the first sample)
     end = h // 2 - h + 1
     hi = maximum_filter1d(xl, h, origin=end, mode="nearest")
     lo = minimum_filter1d(xl, h, origin=end, mode="nearest")
-    travel = np.maximum(hi[tp] - xl[tp], xl[tp] - lo[tp])
+    k = max(1, int(round(T / 16)))
+    tp = tp[tp >= k]
+    if tp.size < min_half_cycles:
+        return float("nan")
+    rising = xl[tp] > xl[tp - k]
+    travel = np.where(rising, xl[tp] - lo[tp], hi[tp] - xl[tp])
     return float(np.median(travel))

@@ -5,7 +5,7 @@ first-order-plus-dead-time process whose lag is long against the dead time:
 the valve sticks at OP's reversal and slips after OP has travelled S; PV turns
 after the slip. The fundamental's chord at mean PV (the ellipse, thesis eq.
 4.11) reads such a loop far short of S; the OP travel from OP's turn to PV's
-must read S. No MV is used.
+must read S (high by the OP travel over the dead time). No MV is used.
 """
 
 from __future__ import annotations
@@ -44,7 +44,8 @@ def test_travel_reads_the_band_where_the_ellipse_reads_it_short(tau, theta, S, J
     osc = detect_oscillation(sp - pv)
     assert osc.detected
     travel = reversal_travel(op, pv, osc.period_samples)
-    assert travel == pytest.approx(S, rel=0.15)
+    # S, and high by the OP travel over the dead time (PV turns after it)
+    assert 0.95 * S <= travel <= 1.2 * S
     # the cause of the ellipse's low bias: PV's lag moves its mean crossing
     ellipse = quantify(op, pv, 1.0, osc.period_samples).S
     assert ellipse < 0.7 * S
