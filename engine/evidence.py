@@ -436,6 +436,9 @@ def yamashita_evidence(yam: YamashitaResult, *, oscillating: bool, cfg: Diagnose
     trust = float(yam.trust) if np.isfinite(yam.trust) else 1.0
     weight = (cfg.yamashita_mv_weight if yam.pair == "op-mv" else cfg.yamashita_pv_weight) * trust
     says = "n/a" if not np.isfinite(rho3) else ("stiction" if rho3 > yam.threshold else "no_stiction")
+    if yam.trust == 0.0:  # too few moving samples: the result decided nothing
+        return _vote("yamashita", "n/a", rho3, yam.threshold, 0.0,
+                     f"rho3 not judged on {yam.pair}: {yam.n_moving} moving samples (too few to decide)")
     if yam.pair == "op-pv" and says == "no_stiction":
         says = "n/a"
     return _vote("yamashita", says, rho3, yam.threshold, weight,

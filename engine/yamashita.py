@@ -205,12 +205,17 @@ def _runs(s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return starts, lengths, key[starts]
 
 
-def _merge_short_runs(p: np.ndarray, min_run: int) -> np.ndarray:
+def _merge_short_runs(p: np.ndarray, min_run: int, big: np.ndarray | None = None) -> np.ndarray:
+    """Runs shorter than ``min_run`` between equal neighbours take the neighbours' primitive,
+    unless one of their samples is flagged in ``big`` (a move far above the noise: a slip)."""
     starts, lengths, vals = _runs(p)
     if vals.size < 3:
         return p
     mid = np.arange(1, vals.size - 1)
     short = (lengths[mid] < min_run) & (vals[mid - 1] == vals[mid + 1]) & (vals[mid - 1] != 9.0)
+    if big is not None:
+        nbig = np.add.reduceat(big.astype(int), starts)
+        short &= nbig[mid] == 0
     out = p.copy()
     for r in mid[short]:  # runs, not samples: a handful per cycle
         out[starts[r] : starts[r] + lengths[r]] = vals[r - 1]
@@ -226,10 +231,15 @@ def _robust_scale(dv: np.ndarray) -> float:
     return float(np.sqrt(np.mean(a[a <= q] ** 2)))
 
 
-def _quantise(dv: np.ndarray, thr: float, min_run: int) -> np.ndarray:
+def _quantise(dv: np.ndarray, thr: float, min_run: int, slip: float | None = None) -> np.ndarray:
+    """Primitives of the differences ``dv`` at threshold ``thr``; short runs merged
+    (``min_run``), except those holding a move above ``slip`` x ``thr`` (None: all merged)."""
     p = np.where(dv > thr, 1.0, np.where(dv < -thr, -1.0, 0.0))
     p[~np.isfinite(dv)] = np.nan
-    return _merge_short_runs(p, min_run) if min_run > 1 else p
+    if min_run <= 1:
+        return p
+    big = None if slip is None else np.nan_to_num(np.abs(dv)) > slip * thr
+    return _merge_short_runs(p, min_run, big)
 
 
 def _align(dop: np.ndarray, dy: np.ndarray, lags: range) -> tuple[int, float]:
@@ -264,6 +274,7 @@ def yamashita(
     align: bool = True,
     k: float = 3.0,
     min_run: int = 2,
+    slip: float = 3.0,
     lowpass: float | None | str = "auto",
     rel: float | None = None,
     common_threshold: bool = True,
@@ -295,11 +306,20 @@ def yamashita(
         Quantisation threshold in noise standard deviations of the differences.
     min_run : int
         One-sample primitive blips are merged into their neighbours (1: off).
+    slip : float
+        op-mv only: a one-sample move of MV above ``slip`` x its threshold is a
+        slip, not a noise blip, and is not merged away (a valve position sampled
+        slower than the slip jumps in one sample; merged, every stuck phase was
+        followed by the other direction's and rho3 came out ~0).
     lowpass : float, None or "auto"
         Low-pass cutoff (cycles/sample) applied to both series before
         quantisation. ``"auto"``: 5 / period_samples for op-pv when the period is
         known and PV's noise threshold exceeds half its typical one-sample motion
-        (a noisy PV is never "steady" at one-sample resolution), else none.
+        (a noisy PV is never "steady" at one-sample resolution), else none. For
+        op-mv the same test on OP low-passes OP alone (a controller passes PV's
+        noise times its gain to OP, whose ramps then never clear the threshold
+        at one-sample resolution; MV keeps its own resolution and its one-sample
+        slips).
     rel : float, optional
         The threshold is at least ``rel`` x the RMS of the differences (largest
         5 % excluded). Default 0.05 for op-mv, 0.2 for op-pv (a lagging PV keeps
@@ -383,6 +403,7 @@ def yamashita(
         v = v[lag:]
     if corr < 0:
         v = -v  # reverse-acting valve or process: compare directions, not signs
+    auto_lowpass = isinstance(lowpass, str)
     if isinstance(lowpass, str):
         if lowpass != "auto":
             raise InputError(f"lowpass must be a float, None or 'auto', got {lowpass!r}")
@@ -393,7 +414,17 @@ def yamashita(
             # smooth only when the noise hides PV's own motion at one-sample steps
             if _noise_threshold(dv_raw, k) > 0.5 * _robust_scale(dv_raw):
                 lowpass = min(0.5, 5.0 / float(period_samples))
-    if lowpass is not None:
+    op_lowpass = None
+    if pair == "op-mv" and auto_lowpass and period_samples is not None \
+            and np.isfinite(period_samples) and period_samples > 10:
+        dx_raw = np.diff(x)
+        if _noise_threshold(dx_raw, k) > 0.5 * _robust_scale(dx_raw):
+            op_lowpass = min(0.5, 5.0 / float(period_samples))
+    if op_lowpass is not None:
+        dx, tx = _lowpassed_differences(x, op_lowpass, k)
+        dvv = np.diff(v)
+        tv = _noise_threshold(dvv, k)
+    elif lowpass is not None:
         dx, tx = _lowpassed_differences(x, float(lowpass), k)
         dvv, tv = _lowpassed_differences(v, float(lowpass), k)
     else:
@@ -407,7 +438,7 @@ def yamashita(
         # same units (% of span): a move of OP that MV's noise can hide is no move
         tx = tv = max(tx, tv)
     px = _quantise(dx, tx, min_run)
-    py = _quantise(dvv, tv, min_run)
+    py = _quantise(dvv, tv, min_run, slip if pair == "op-mv" else None)
     thr = (tx, tv)
     ok = np.isfinite(px) & np.isfinite(py)
     sym = np.full(px.size, -1, dtype=int)
@@ -429,7 +460,7 @@ def yamashita(
         amp = np.sqrt(2.0 * max(var - sig**2, 0.0))
         snr_y = amp / sig if sig > 0 else np.inf
         trust *= float(np.clip((snr_y - 3.0) / 7.0, 0.0, 1.0))
-    if n_mov == 0:
+    if n_mov == 0:  # nothing moved above the thresholds: no decision (trust 0)
         return YamashitaResult(
             0.0,
             0.0,
@@ -440,7 +471,7 @@ def yamashita(
             counts,
             int(lag),
             float(corr),
-            trust,
+            0.0,
             thr,
             0,
         )

@@ -206,3 +206,54 @@ def test_invalid_primitives_input():
         primitives([1.0, 2.0])
     with pytest.raises(InputError):
         primitives([1.0, 2.0, 3.0, 4.0], threshold=-1.0)
+
+
+def _sticky_mv(op_clean: np.ndarray, S: float) -> np.ndarray:
+    """A valve that holds until OP has moved S from where it stuck, then jumps to OP in one sample."""
+    mv = np.empty_like(op_clean)
+    mv[0] = op_clean[0]
+    for i in range(1, op_clean.size):
+        mv[i] = op_clean[i] if abs(op_clean[i] - mv[i - 1]) > S else mv[i - 1]
+    return mv
+
+
+def _triangle(n: int, period: int, amp: float) -> np.ndarray:
+    ph = (np.arange(n) % period) / period
+    return 50 + amp * (4 * np.abs(ph - 0.5) - 1)
+
+
+def test_one_sample_slips_of_the_valve_position_are_not_merged_away():
+    # the position jumps in one sample at each slip: merged as a blip, every stuck
+    # phase looked followed by the other direction's and rho3 came out ~0
+    op = _triangle(3000, 80, 5.0)
+    mv = _sticky_mv(op, 1.5)
+    r = yamashita(op, mv)
+    assert r.stiction and r.rho3 > 0.5
+
+
+def test_noisy_op_is_low_passed_for_op_mv_and_the_stuck_valve_found():
+    # the controller passes PV's noise to OP: at one-sample resolution OP never
+    # clears its threshold, so the stuck phases were invisible
+    rng = np.random.default_rng(3)
+    clean = _triangle(4000, 100, 4.0)
+    op = clean + rng.normal(0, 0.6, clean.size)
+    mv = _sticky_mv(clean, 1.5)
+    r = yamashita(op, mv, period_samples=100)
+    assert r.stiction and r.rho3 > 0.25
+
+
+def test_noisy_op_healthy_valve_is_not_called_sticky():
+    rng = np.random.default_rng(4)
+    clean = _triangle(4000, 100, 4.0)
+    op = clean + rng.normal(0, 0.6, clean.size)
+    mv = np.concatenate([[op[0]], op[:-1]]) + rng.normal(0, 0.05, op.size)
+    r = yamashita(op, mv, period_samples=100)
+    assert not r.stiction and r.rho3 < 0.25
+
+
+def test_nothing_moving_above_the_thresholds_decides_nothing():
+    rng = np.random.default_rng(5)
+    op = 50 + rng.normal(0, 1.0, 500)
+    mv = np.full(500, 50.0)
+    r = yamashita(op, mv)
+    assert r.n_moving < 30 and r.trust == 0.0 and not r.stiction
