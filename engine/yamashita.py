@@ -316,10 +316,12 @@ def yamashita(
         quantisation. ``"auto"``: 5 / period_samples for op-pv when the period is
         known and PV's noise threshold exceeds half its typical one-sample motion
         (a noisy PV is never "steady" at one-sample resolution), else none. For
-        op-mv the same test on OP low-passes OP alone (a controller passes PV's
-        noise times its gain to OP, whose ramps then never clear the threshold
-        at one-sample resolution; MV keeps its own resolution and its one-sample
-        slips).
+        op-mv, where that test finds OP noisy and MV not, OP alone is low-passed
+        (a controller passes PV's noise times its gain to OP, whose ramps then
+        never clear the threshold at one-sample resolution; the held position
+        keeps its own resolution and its one-sample slips). Where both are noisy
+        (a healthy valve's MV follows OP) neither is filtered: a filtered OP
+        against a raw MV reads the noise as stuck patterns.
     rel : float, optional
         The threshold is at least ``rel`` x the RMS of the differences (largest
         5 % excluded). Default 0.05 for op-mv, 0.2 for op-pv (a lagging PV keeps
@@ -417,8 +419,12 @@ def yamashita(
     op_lowpass = None
     if pair == "op-mv" and auto_lowpass and period_samples is not None \
             and np.isfinite(period_samples) and period_samples > 10:
-        dx_raw = np.diff(x)
-        if _noise_threshold(dx_raw, k) > 0.5 * _robust_scale(dx_raw):
+        dx_raw, dv_raw = np.diff(x), np.diff(v)
+        # OP's noise hides its motion while MV's does not: filter OP alone (both
+        # noisy, as a healthy valve's MV = OP: neither, so they stay comparable)
+        rs_v = _robust_scale(dv_raw)  # 0: MV held exactly in >= 95 % of the samples
+        if _noise_threshold(dx_raw, k) > 0.5 * _robust_scale(dx_raw) \
+                and not (rs_v > 0 and _noise_threshold(dv_raw, k) > 0.5 * rs_v):
             op_lowpass = min(0.5, 5.0 / float(period_samples))
     if op_lowpass is not None:
         dx, tx = _lowpassed_differences(x, op_lowpass, k)

@@ -257,3 +257,24 @@ def test_nothing_moving_above_the_thresholds_decides_nothing():
     mv = np.full(500, 50.0)
     r = yamashita(op, mv)
     assert r.n_moving < 30 and r.trust == 0.0 and not r.stiction
+
+
+def test_noisy_op_with_an_equally_noisy_position_is_not_filtered_into_stuck_patterns():
+    # a healthy valve's MV is OP: a low-passed OP against the raw MV reads MV's
+    # noise around a slow ramp as "OP moves, MV steady"
+    rng = np.random.default_rng(6)
+    t = np.arange(6000)
+    op = 50 + 0.002 * t + np.where(t % 1000 < 500, 0.0, 3.0) * np.exp(-(t % 500) / 150) + rng.normal(0, 0.1, t.size)
+    r = yamashita(op, op.copy(), period_samples=400)
+    assert not r.stiction and r.rho3 < 0.25
+
+
+def test_a_position_held_almost_all_the_time_still_counts_as_clean():
+    # a large S: the valve holds in > 95 % of the samples, so MV's difference scale is 0
+    rng = np.random.default_rng(7)
+    clean = _triangle(6000, 400, 4.0)
+    op = clean + rng.normal(0, 0.5, clean.size)
+    mv = _sticky_mv(clean, 2.5)
+    assert np.mean(np.diff(mv) == 0) > 0.95
+    r = yamashita(op, mv, period_samples=400)
+    assert r.stiction and r.rho3 > 0.25
