@@ -121,41 +121,45 @@ def stiction_probability(evidence: Iterable[Evidence], *, oscillating: bool, swi
 #: votes the data give no evidence of their own are held at 0 by the sign rule
 #: (yamashita_mv:no_stiction, fitted +0.24 without it: Yamashita's op-mv "no" is also what a
 #: noisy position transmitter gives a sticky valve; bicoherence:stiction, -0.02). The script
-#: prints the fit and its reliability table; on those 770 loops (in-sample): P in [0.8, 1] 258
-#: loops, mean 0.969, sticky 0.992; [0.6, 0.8) 19, 0.710, 1.000; [0.4, 0.6) 28, 0.519, 0.429;
-#: [0.2, 0.4) 165, 0.292, 0.267; [0, 0.2) 300, 0.049, 0.023. p_lo / p_hi 0.35 / 0.65 (chosen with
-#: the previous fit: 0.30 / 0.70 left the quiet loops, no vote and no oscillation, inconclusive):
-#: sticky found 0.811, healthy cleared 0.956, inconclusive 3.9 %, 2 false alarms of 432 (in-sample).
+#: prints the fit and its reliability table. Refitted again (acc17b) after Yamashita's op-mv
+#: reading was repaired (one-sample valve slips kept, a noisy OP low-passed alone, an undecided
+#: reading n/a instead of a zero-weight vote): yamashita_mv:no_stiction now fits -0.535 on its own
+#: side (it was held at 0). On the same 770 loops (in-sample): P in [0.8, 1] 260 loops, mean 0.968,
+#: sticky 0.992; [0.6, 0.8) 20, 0.703, 1.000; [0.4, 0.6) 22, 0.548, 0.409; [0.2, 0.4) 168, 0.288,
+#: 0.268; [0, 0.2) 300, 0.048, 0.020. p_lo / p_hi 0.35 / 0.65 (chosen with an earlier fit: 0.30 /
+#: 0.70 left the quiet loops, no vote and no oscillation, inconclusive): sticky found 0.808,
+#: healthy cleared 0.958, inconclusive 3.9 %, 2 false alarms of 432 (in-sample).
 STICTION_MODEL = ProbabilityModel(
-    intercept=-0.768,
+    intercept=-0.795,
     coef={
-        "bicoherence:no_stiction": -0.475,
-        "bicoherence_cubic:stiction": 1.445,
-        "yamashita_mv:stiction": 1.983,
-        "yamashita_pv:stiction": 0.03,
-        "horch_xcorr:stiction": 1.237,
-        "horch_xcorr:no_stiction": -0.51,
-        "area_ratio:stiction": 1.653,
-        "area_ratio:no_stiction": -1.575,
-        "curve_fit_index:stiction": 1.254,
-        "curve_fit_index:no_stiction": -0.456,
-        "op_curve_fit:stiction": 1.46,
-        "op_curve_fit:no_stiction": -0.738,
-        "level_curve_fit:stiction": 3.264,
-        "level_curve_fit:no_stiction": -1.938,
-        "level_kink_kurtosis:no_stiction": -0.687,
-        "stickslip_mv:stiction": 1.65,
-        "stickslip_mv:no_stiction": -1.007,
-        "stickslip:stiction": 1.475,
-        "stickslip_ramp:stiction": 1.447,
-        "model_slip_jump:stiction": 0.515,
-        "valve_stuck:stiction": 0.034,
-        "linear_relation:no_stiction": -0.788,
-        "sp_step_response:stiction": 0.614,
-        "model_witness:stiction": 0.952,
-        "model_witness:no_stiction": -0.699,
-        "oscillating": -0.574,
-        "swing": -0.395,
+        "bicoherence:stiction": 0.006,
+        "bicoherence:no_stiction": -0.502,
+        "bicoherence_cubic:stiction": 1.176,
+        "yamashita_mv:stiction": 2.099,
+        "yamashita_mv:no_stiction": -0.535,
+        "horch_xcorr:stiction": 1.038,
+        "horch_xcorr:no_stiction": -0.649,
+        "area_ratio:stiction": 1.584,
+        "area_ratio:no_stiction": -1.57,
+        "curve_fit_index:stiction": 1.369,
+        "curve_fit_index:no_stiction": -0.346,
+        "op_curve_fit:stiction": 1.392,
+        "op_curve_fit:no_stiction": -0.893,
+        "level_curve_fit:stiction": 3.265,
+        "level_curve_fit:no_stiction": -1.926,
+        "level_kink_kurtosis:no_stiction": -0.686,
+        "stickslip_mv:stiction": 1.589,
+        "stickslip_mv:no_stiction": -0.871,
+        "stickslip:stiction": 1.549,
+        "stickslip_ramp:stiction": 1.324,
+        "model_slip_jump:stiction": 0.502,
+        "valve_stuck:stiction": 0.053,
+        "linear_relation:no_stiction": -0.747,
+        "sp_step_response:stiction": 0.402,
+        "model_witness:stiction": 1.089,
+        "model_witness:no_stiction": -0.734,
+        "oscillating": -0.542,
+        "swing": -0.22,
     },
     p_lo=0.35,
     p_hi=0.65,
