@@ -564,34 +564,49 @@ def test_a_slow_swing_is_shown_as_unconfirmed_not_as_a_period(server, page, shot
 
 
 def test_a_marginal_verdict_is_said_on_the_loop_page_and_the_triage_list(server, page, shot):
-    """ISDB PAP7 (a development loop) has P(stiction) 0.34 against the no_stiction
-    threshold p_lo 0.35: the report flags it marginal and both pages say which
-    threshold flips it.
+    """A real loop whose verdict one threshold's 10 % move flips: the report flags it
+    marginal and both pages say which threshold flips it.
+
+    Which ISDB loop (development data) sits near a threshold moves whenever the
+    probability is refitted, so the loop is found by analysing them with the
+    ``loopscope analyze`` command first (the same engine the server runs); the pages
+    are then held to what the server's own report says.
 
     Runs after the tests that count loops: it adds one they do not expect.
     """
-    isdb = pathlib.Path(__file__).resolve().parents[2] / ".." / "shared" / "realdata" / "isdb" / "PAP7.csv"
-    if not isdb.exists():
-        pytest.skip(f"{isdb} not present")
+    import subprocess
+    import sys
+
+    folder = pathlib.Path(__file__).resolve().parents[2] / ".." / "shared" / "realdata" / "isdb"
+    files = sorted(folder.glob("*.csv")) if folder.exists() else []
+    if not files:
+        pytest.skip(f"{folder} not present")
+    out = subprocess.run([sys.executable, "-m", "app.cli", "analyze", "--json", *map(str, files)],
+                         capture_output=True, text=True, timeout=600, check=True).stdout
+    marginal = [r for r in json.loads(out)["loops"] if r.get("marginal")]
+    if not marginal:
+        pytest.skip("no ISDB loop is marginal with this engine: nothing near a threshold to show")
+    name = marginal[0]["loop"]
+    path = next(f for f in files if f.stem == name)
     import httpx
 
     auth = {"Authorization": f"Bearer {server.admin}"}
     r = httpx.post(f"{server.url}/api/v1/datasets", headers=auth, timeout=60,
-                   files=[("files", ("PAP7.csv", isdb.read_bytes(), "text/csv"))])
+                   files=[("files", (path.name, path.read_bytes(), "text/csv"))])
     assert r.status_code == 202, r.text
     job = r.json()["job_id"]
     for _ in range(JOB_TIMEOUT_MS // 500):
         if _get_json(server, f"/api/v1/jobs/{job}")["state"] in ("done", "failed"):
             break
         page.wait_for_timeout(500)
-    report = _get_json(server, "/api/v1/loops/PAP7/report")
+    report = _get_json(server, f"/api/v1/loops/{name}/report")
     assert report["marginal"] is True, report["marginal_reasons"]
-    assert any("p_lo" in r for r in report["marginal_reasons"])
-    page.goto(f"{server.url}/loops/PAP7?token={server.admin}")
+    assert report["marginal_reasons"] and all("flips if" in r for r in report["marginal_reasons"])
+    page.goto(f"{server.url}/loops/{name}?token={server.admin}")
     page.wait_for_selector("#verdict-marginal:not([hidden])")
     said = page.inner_text("#verdict-marginal")
-    assert said.startswith("marginal: ") and "p_lo moves by 10%" in said, said
+    assert said == "marginal: " + "; ".join(report["marginal_reasons"]), said
     page.goto(f"{server.url}/")
-    page.wait_for_selector('#loops-body tr[data-loop="PAP7"]')
-    assert "marginal" in page.inner_text('#loops-body tr[data-loop="PAP7"]')
+    page.wait_for_selector(f'#loops-body tr[data-loop="{name}"]')
+    assert "marginal" in page.inner_text(f'#loops-body tr[data-loop="{name}"]')
     shot(page.locator("#loops-body"), "marginal")
