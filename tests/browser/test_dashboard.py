@@ -295,7 +295,11 @@ def _what_if(page, shot) -> None:
     page.click("#wi-store")
     page.wait_for_function("document.getElementById('comp-predicted').textContent.includes('tuning: supplied')",
                            timeout=JOB_TIMEOUT_MS)
-    assert page.input_value("#wi-kc") == "0.15" and "Stored tuning" in page.inner_text("#wi-tuning-note")
+    # the page reads the stored tuning back once the analysis with it is loaded; the report can show
+    # "tuning: supplied" a moment before that read-back has written its note
+    page.wait_for_function("document.getElementById('wi-tuning-note').textContent.includes('Stored tuning')",
+                           timeout=JOB_TIMEOUT_MS)
+    assert page.input_value("#wi-kc") == "0.15"
 
 
 def test_html_export_opens_offline(browser, uploaded, shot):
