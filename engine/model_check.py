@@ -33,9 +33,9 @@ validation part; it is kept only where it is at least ``min_gain``, lowers BIC
 computed with the residual's effective sample size (the residuals of a
 simulation are strongly autocorrelated; counting every sample as independent
 would reward any extra parameter), is significant by the Diebold-Mariano test
-of the paired squared errors (:func:`_dm_z`), and in the first round also beats
-the J = 0 baseline with its band re-tuned (:func:`_band_reference`: a better
-band is no cause). Quantization and compression, which the archive detector
+of the paired squared errors (:func:`_dm_z`), and in every round also beats
+the current J = 0 model with its band re-tuned (:func:`_band_reference`: a
+better band is no cause). Quantization and compression, which the archive detector
 (engine.archive) shows in the data, are kept on its flag where the read-back
 gains ``evidenced_min_gain`` (:func:`_evidenced`). The search repeats on the
 extended model.
@@ -1417,8 +1417,8 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None,
         cur = fitted
         used.add(cause)
         steps.append(ModelStep(_describe(cur.spec, cur.lin, ts, g), cur.nrmse, cur.sim, cur.nrmse_val))
-    # the first round's extensions must also beat the baseline with its band
-    # re-tuned (fitted where one first beats the baseline)
+    # each round's extensions must also beat the current model with its band
+    # re-tuned (fitted where one first beats the current model)
     ref: _Fitted | None = None
     for _ in range(cfg.max_steps - len(findings)):
         best = None
@@ -1448,7 +1448,10 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None,
         # pay for its parameter on top of a better model
         live = gained
         cause, ev, fitted = best
-        ref = fitted
+        # every round's extensions must beat the new model with its band
+        # re-tuned too (a slip jump after a compression finding re-tunes the
+        # band around its J: credited to J without this)
+        ref = None
         used.add(cause)
         findings.append(_as_finding(cause, ev, fitted, cur, ts, g))
         cur = fitted
