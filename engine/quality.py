@@ -296,13 +296,15 @@ def assess_quality(loop: Loop, config: QualityConfig | None = None) -> QualityRe
     # archive kind (the model check reads the same flags)
     arc = {"pv": detect_archive(pv), "op": detect_archive(op)}
     pv_levels, pv_step = _levels_and_step(pv)
-    op_levels, op_step = _levels_and_step(op)
-    for name, x, levels, step, flat in (("pv", pv, pv_levels, pv_step, pv_flat),
-                                        ("op", op, op_levels, op_step, op_flat)):
+    op_levels, _ = _levels_and_step(op)
+    for name, x, flat in (("pv", pv, pv_flat), ("op", op, op_flat)):
         if flat or not arc[name].coarse:
             continue
         sd = float(np.nanstd(x))
         flags.add(f"{name}_quantized")
+        # the lattice's own levels and step: the numbers the model check's
+        # quantization finding reports for the same series
+        levels, step = arc[name].levels, arc[name].step
         warnings.append(f"{name} is coarsely quantized: {levels} distinct values, step {_fmt(step)} "
                         f"({step / sd:.2f} of its standard deviation); quantization can cause or mimic "
                         "limit cycles")

@@ -105,3 +105,18 @@ def test_quality_warns_of_quantization_exactly_where_the_detector_calls_the_latt
         assert ("pv_quantized" in flags) == f.coarse, (q / sd, f.levels)
     assert not detect_archive(0.02 * sd * np.round(base / (0.02 * sd))).coarse
     assert detect_archive(sd * np.round(base / sd)).coarse
+
+
+def test_quality_reports_the_lattice_step_of_a_series_that_skips_levels():
+    # a PV on a 0.5 lattice that visits 0, 0.5, 1.5, 3 and 4.5 only: its distinct values are
+    # 0.5-1.5 apart (median 1.25), the lattice the model check reads it through is 0.5
+    rng = np.random.default_rng(3)
+    values = np.array([0.0, 0.5, 1.5, 3.0, 4.5])
+    idx = np.clip(np.cumsum(rng.integers(-1, 2, 3000)) // 40 + 2, 0, 4)
+    pv = 20 + values[idx]
+    op = 50 + rng.normal(0, 1, pv.size)
+    f = detect_archive(pv)
+    assert f.coarse and f.step == pytest.approx(0.5, rel=1e-9)
+    q = assess_quality(Loop(pv=pv, op=op, ts=1.0))
+    warn = [w for w in q.warnings if w.startswith("pv is coarsely quantized")]
+    assert warn and f"{f.levels} distinct values, step 0.5 " in warn[0], q.warnings
