@@ -16,6 +16,7 @@ kernel module may use it.
 
 from __future__ import annotations
 
+import ctypes
 import os
 from collections.abc import Callable
 from types import ModuleType
@@ -60,6 +61,35 @@ def _light_cache_loads() -> None:
 
 
 _light_cache_loads()
+
+
+#: Allocations from this size on are mapped on their own (glibc's M_MMAP_THRESHOLD).
+LARGE_ALLOCATION = 4 << 20
+
+
+def _return_large_frees() -> None:
+    """Give a freed long array's memory back to the system at once (glibc only).
+
+    glibc's malloc maps a large block on its own, but after the first such block
+    is freed it raises that threshold (up to 32 MB) to the freed size, so every
+    later array of a long record (20 MB for a month at 1 s, numpy's and the
+    kernels' alike) comes from the heap, whose freed middle stays resident: a
+    month's analysis held 600 MB more than it used (issue 19.5). A fixed threshold
+    keeps such arrays mapped; arrays of a day's record (0.7 MB) and shorter are
+    not affected. A threshold set in the environment (``MALLOC_MMAP_THRESHOLD_``)
+    is left alone, and so is any other C library. Numbers are unchanged.
+    """
+    if os.environ.get("MALLOC_MMAP_THRESHOLD_") is not None:
+        return
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):  # pragma: no cover - not glibc (macOS, Windows)
+        return
+    mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+    mallopt(-3, LARGE_ALLOCATION)  # M_MMAP_THRESHOLD (malloc.h)
+
+
+_return_large_frees()
 
 
 def cache_depends_on(dispatcher: Dispatcher[Callable[..., Any]], *modules: ModuleType) -> None:

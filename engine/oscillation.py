@@ -131,18 +131,23 @@ def autocorrelation(x: ArrayLike, max_lag: int | None = None) -> np.ndarray:
     max_lag = int(max_lag)
     if not 0 <= max_lag < n:
         raise InputError(f"max_lag must be in [0, {n - 1}], got {max_lag}")
-    w = np.isfinite(a).astype(float)
-    if w.sum() < 2:
-        raise InsufficientData(f"x must have >= 2 finite samples, got {int(w.sum())}")
-    mean = np.nansum(a) / w.sum()
-    y = np.where(w > 0, a - mean, 0.0)
+    w = np.isfinite(a)
+    count = float(np.count_nonzero(w))
+    if count < 2:
+        raise InsufficientData(f"x must have >= 2 finite samples, got {int(count)}")
+    mean = np.nansum(a) / count
+    y = a - mean
+    y[~w] = 0.0
     nfft = _fft.next_fast_len(n + max_lag + 1, real=True)
     fy = np.fft.rfft(y, nfft)
-    num = np.fft.irfft(fy * np.conj(fy), nfft)[: max_lag + 1]
+    del y
+    # not an in-place product: numpy's aliased complex multiply rounds differently
+    num = np.fft.irfft(fy * np.conj(fy), nfft)[: max_lag + 1].copy()  # the copy frees the nfft buffer
+    del fy
     if w.all():
         cnt = n - np.arange(max_lag + 1, dtype=float)
     else:
-        fw = np.fft.rfft(w, nfft)
+        fw = np.fft.rfft(w.astype(float), nfft)
         cnt = np.rint(np.fft.irfft(fw * np.conj(fw), nfft)[: max_lag + 1])
     cnt = np.maximum(cnt, 1.0)
     c = num / cnt
@@ -183,30 +188,46 @@ def bandpass(x: ArrayLike, band: tuple[float, float], *, taper: float = 0.1) -> 
     return _apply_band(_mirror_spectrum(a), lo, hi, taper)
 
 
-def _mirror_spectrum(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, int]:
+def _mirror_spectrum(a: np.ndarray) -> tuple[np.ndarray, int, int]:
     """rFFT of the series mirrored at both ends (shared by several band-passes)."""
     n = a.size
-    ext = np.concatenate([a[::-1], a, a[::-1]])
-    m = _fft.next_fast_len(ext.size, real=True)
-    if m > ext.size:  # pad by repeating the mirrored ends: no step at the joins
-        ext = np.pad(ext, (0, m - ext.size), mode="wrap")
-    return _fft.rfft(ext), np.fft.rfftfreq(ext.size), ext.size, n
+    m = _fft.next_fast_len(3 * n, real=True)
+    # built in place at its FFT length (a month's record: one 3n buffer, not three)
+    ext = np.empty(m)
+    ext[:n] = a[::-1]
+    ext[n : 2 * n] = a
+    ext[2 * n : 3 * n] = a[::-1]
+    # pad by repeating the mirrored ends (np.pad's "wrap"): no step at the joins
+    ext[3 * n :] = ext[: m - 3 * n]
+    return _fft.rfft(ext), m, n
 
 
 def _apply_band(ms: tuple, lo: float, hi: float, taper: float = 0.1) -> np.ndarray:
-    spec, f, size, n = ms
+    spec, size, n = ms
+    # the filter is zero outside [lo - wl/2, hi + wh/2]: only that band of the spectrum
+    # is weighted (a month's record: no full-length weight and product arrays)
+    if taper > 0:
+        wl = max(lo * taper, 1.0 / size)
+        wh = max(hi * taper, 1.0 / size)
+        f_lo, f_hi = (lo - wl / 2 if lo > 0.0 else 0.0), (hi + wh / 2 if hi < 0.5 else 1.0)
+    else:
+        f_lo, f_hi = lo, hi
+    i0 = min(spec.size, max(0, int(np.floor(f_lo * size)) - 1))
+    i1 = min(spec.size, max(i0, int(np.ceil(f_hi * size)) + 2))
+    f = np.arange(i0, i1) * (1.0 / size)  # np.fft.rfftfreq(size)[i0:i1], the same numbers
     if taper > 0:
         h = np.ones_like(f)
         if lo > 0.0:
-            wl = max(lo * taper, 1.0 / size)
             # raised-cosine edge, half amplitude at the nominal band edge
             h *= 0.5 - 0.5 * np.cos(np.pi * np.clip((f - (lo - wl / 2)) / wl, 0.0, 1.0))
         if hi < 0.5:
-            wh = max(hi * taper, 1.0 / size)
             h *= 0.5 - 0.5 * np.cos(np.pi * np.clip(((hi + wh / 2) - f) / wh, 0.0, 1.0))
     else:
         h = ((f >= lo) & (f <= hi)).astype(float)
-    return _fft.irfft(spec * h, size)[n : 2 * n]
+    band = spec * 0.0  # not zeros: the signs of the zeros as the full product gave them
+    band[i0:i1] = spec[i0:i1] * h
+    # a copy of the middle third, so the 3n-long inverse is freed at once
+    return _fft.irfft(band, size)[n : 2 * n].copy()
 
 
 @dataclass(frozen=True)

@@ -183,13 +183,20 @@ def _lowpassed_differences(a: np.ndarray, fc: float, k: float) -> tuple[np.ndarr
     lp = bandpass(filled - m, (0.0, fc)) + m
     lp[~valid] = np.nan
     n2 = 3 * a.size
-    f = np.fft.rfftfreq(n2)
-    h = (f <= fc).astype(float)
-    w = np.full(f.size, 2.0)
-    w[0] = 1.0
+    # sum_f w |H|^2 |2 sin(pi f)|^2 in one buffer (a month's record: 30 MB, not five of them);
+    # the same numbers as the plain product (the weights 0, 1, 2 multiply exactly)
+    t = np.fft.rfftfreq(n2)
+    k = int(np.searchsorted(t, fc, side="right"))  # H = 1 on t[:k] (t increases)
+    np.multiply(np.pi, t, out=t)
+    np.sin(t, out=t)
+    t *= 2.0
+    np.square(t, out=t)
+    t[k:] = 0.0
+    t[1:] *= 2.0  # w: both halves of the spectrum but DC
     if n2 % 2 == 0:
-        w[-1] = 1.0
-    gain = float(np.sum(w * h * (2.0 * np.sin(np.pi * f)) ** 2) / n2)
+        t[-1] *= 0.5  # and Nyquist
+    gain = float(np.sum(t) / n2)
+    del t
     return np.diff(lp), max(k * thr_raw * np.sqrt(gain), 1e-300)
 
 
