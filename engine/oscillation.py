@@ -506,7 +506,8 @@ def detect_oscillation(
     if float(np.std(a[valid])) == 0.0:
         nan = float("nan")
         return OscillationResult(False, nan, nan, nan, 0.0, 0, nan, "acf", 0.0, 0.0, nan)
-    a_gap = np.where(valid, a, np.nan)
+    full = bool(valid.all())
+    a_gap = a if full else np.where(valid, a, np.nan)  # no copy of a gapless record
     reg_a, peak_a, acf_a, z_a = _acf_estimate(a_gap, max_crossings)
     ok_a = reg_a.n_crossings >= min_crossings and np.isfinite(reg_a.period)
     reg_b, peak_b, ok_b = Regularity(float("nan"), float("nan"), 0.0, 0), float("nan"), False
@@ -519,7 +520,7 @@ def detect_oscillation(
             if hi > lo:
                 ms = _mirror_spectrum(a)
                 ab = _apply_band(ms, lo, hi)
-                reg_b, peak_b, _, _ = _acf_estimate(np.where(valid, ab, np.nan), max_crossings)
+                reg_b, peak_b, _, _ = _acf_estimate(ab if full else np.where(valid, ab, np.nan), max_crossings)
                 ok_b = reg_b.n_crossings >= min_crossings and np.isfinite(reg_b.period)
     cand = []
     if ok_a:
