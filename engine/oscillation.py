@@ -520,7 +520,8 @@ def detect_oscillation(
             if hi > lo:
                 ms = _mirror_spectrum(a)
                 ab = _apply_band(ms, lo, hi)
-                reg_b, peak_b, _, _ = _acf_estimate(ab if full else np.where(valid, ab, np.nan), max_crossings)
+                ab = ab if full else np.where(valid, ab, np.nan)
+                reg_b, peak_b, _, _ = _acf_estimate(ab, max_crossings)
                 ok_b = reg_b.n_crossings >= min_crossings and np.isfinite(reg_b.period)
     cand = []
     if ok_a:

@@ -186,12 +186,12 @@ def _lowpassed_differences(a: np.ndarray, fc: float, k: float) -> tuple[np.ndarr
     # sum_f w |H|^2 |2 sin(pi f)|^2 in one buffer (a month's record: 30 MB, not five of them);
     # the same numbers as the plain product (the weights 0, 1, 2 multiply exactly)
     t = np.fft.rfftfreq(n2)
-    k = int(np.searchsorted(t, fc, side="right"))  # H = 1 on t[:k] (t increases)
+    i_fc = int(np.searchsorted(t, fc, side="right"))  # H = 1 on t[:i_fc] (t increases)
     np.multiply(np.pi, t, out=t)
     np.sin(t, out=t)
     t *= 2.0
     np.square(t, out=t)
-    t[k:] = 0.0
+    t[i_fc:] = 0.0
     t[1:] *= 2.0  # w: both halves of the spectrum but DC
     if n2 % 2 == 0:
         t[-1] *= 0.5  # and Nyquist

@@ -156,6 +156,44 @@ def test_bandpass_keeps_in_band_and_removes_out_of_band():
     np.testing.assert_allclose(y[200:-200], a[200:-200], atol=0.02)
 
 
+
+def _bandpass_full_spectrum(a, lo, hi, taper):
+    """The band-pass as first written: the mirrored series padded with np.pad, the
+    raised-cosine weight over the whole rfft grid (the definition the engine's
+    band-only weighting must reproduce)."""
+    from scipy import fft
+
+    n = a.size
+    ext = np.concatenate([a[::-1], a, a[::-1]])
+    m = fft.next_fast_len(ext.size, real=True)
+    if m > ext.size:
+        ext = np.pad(ext, (0, m - ext.size), mode="wrap")
+    spec, f, size = fft.rfft(ext), np.fft.rfftfreq(ext.size), ext.size
+    if taper > 0:
+        h = np.ones_like(f)
+        if lo > 0.0:
+            wl = max(lo * taper, 1.0 / size)
+            h *= 0.5 - 0.5 * np.cos(np.pi * np.clip((f - (lo - wl / 2)) / wl, 0.0, 1.0))
+        if hi < 0.5:
+            wh = max(hi * taper, 1.0 / size)
+            h *= 0.5 - 0.5 * np.cos(np.pi * np.clip(((hi + wh / 2) - f) / wh, 0.0, 1.0))
+    else:
+        h = ((f >= lo) & (f <= hi)).astype(float)
+    return fft.irfft(spec * h, size)[n : 2 * n]
+
+
+@pytest.mark.parametrize("n", [64, 1001, 20_000])
+@pytest.mark.parametrize("band", [(0.0, 0.1), (0.01, 0.02), (0.2, 0.5), (0.0, 0.5), (1e-4, 3e-4)])
+@pytest.mark.parametrize("taper", [0.0, 0.1])
+def test_bandpass_weights_only_its_band_with_the_full_spectrum_numbers(n, band, taper):
+    # the weight is computed on the pass band only (memory of a month's record, issue 19):
+    # every bit as the weight over the whole spectrum, an empty band included
+    rng = np.random.default_rng(n)
+    a = np.cumsum(rng.standard_normal(n)) + np.sin(np.arange(n) / 7.0)
+    got = bandpass(a, band, taper=taper)
+    assert got.tobytes() == _bandpass_full_spectrum(a, *band, taper).tobytes()
+
+
 # ----------------------------------------------------------------------------- properties
 @settings(max_examples=25, deadline=None)
 @given(
