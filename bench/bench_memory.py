@@ -6,6 +6,8 @@ FOPDT process, with noise), runs :func:`engine.diagnose.diagnose` and reports
 its peak resident set (``resource.getrusage(RUSAGE_SELF).ru_maxrss``) before
 and after the analysis. What a worker needs for that loop is the peak; the
 import baseline is printed beside it. Target: a month (2.6 M samples) within 1 GB.
+Under glibc the engine maps arrays of 4 MB and more on their own (engine/_jit.py), so
+the peak is what the analysis holds at once, not freed heap kept resident.
 
 Run: ``.venv/bin/python bench/bench_memory.py [--lengths day week month]``.
 """
