@@ -7,7 +7,9 @@ its peak resident set (``resource.getrusage(RUSAGE_SELF).ru_maxrss``) before
 and after the analysis. What a worker needs for that loop is the peak; the
 import baseline is printed beside it. Target: a month (2.6 M samples) within 1 GB.
 Under glibc the engine maps arrays of 4 MB and more on their own (engine/_jit.py), so
-the peak is what the analysis holds at once, not freed heap kept resident.
+the peak is what the analysis holds at once, not freed heap kept resident. The records
+are simulated in a process of their own: Linux keeps a process's peak RSS across exec,
+so a child forked from a parent that had simulated a month would start from its peak.
 
 Run: ``.venv/bin/python bench/bench_memory.py [--lengths day week month]``.
 """
@@ -21,8 +23,6 @@ import pathlib
 import subprocess
 import sys
 import tempfile
-
-import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -48,24 +48,33 @@ print(json.dumps({"base_kb": rss0, "peak_kb": resource.getrusage(resource.RUSAGE
                   "seconds": dt, "verdict": rep["verdict"], "n": loop.n}))
 """
 
+#: The loop's record, simulated and saved by a process of its own (see the module docstring).
+MAKE = r"""
+import sys
+import numpy as np
+from engine.simulate import PI, fopdt, simulate_loop
+from engine.valves import Choudhury
+s = simulate_loop(fopdt(1.0, 20.0, 5.0), PI(1.0, 20.0), Choudhury(4.0, 1.0), int(sys.argv[2]), noise_var=0.02, rng=0)
+np.savez(sys.argv[1], pv=s.pv, op=s.op, sp=s.sp)
+"""
+
 
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--lengths", nargs="*", default=list(LENGTHS), choices=list(LENGTHS))
     args = ap.parse_args()
-    from engine.simulate import PI, fopdt, simulate_loop
-    from engine.valves import Choudhury
-
     print(f"peak RSS of one loop's analysis, fresh process each [load average "
           f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}]", flush=True)
     worst = 0.0
     with tempfile.TemporaryDirectory(prefix="bench_mem_") as tmp:
         for name in args.lengths:
             n = LENGTHS[name]
-            s = simulate_loop(fopdt(1.0, 20.0, 5.0), PI(1.0, 20.0), Choudhury(4.0, 1.0), n, noise_var=0.02, rng=0)
             path = pathlib.Path(tmp) / f"{name}.npz"
-            np.savez(path, pv=s.pv, op=s.op, sp=s.sp)
-            del s
+            g = subprocess.run([sys.executable, "-c", MAKE, str(path), str(n)], cwd=ROOT, capture_output=True,
+                               text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+            if g.returncode != 0:
+                print(f"  {name}: simulating the record failed ({g.returncode}):\n{g.stderr[-2000:]}")
+                return 1
             r = subprocess.run([sys.executable, "-c", CHILD, str(path)], cwd=ROOT, capture_output=True, text=True,
                                env={**os.environ, "PYTHONPATH": str(ROOT)})
             if r.returncode != 0:
