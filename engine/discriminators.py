@@ -849,6 +849,7 @@ def linear_relation(
     power_share: float = 0.9,
     min_cycles: float = 2.0,
     static_r2: float = 0.99,
+    swing_coherence: float = 0.75,
 ) -> Discrimination:
     """OP and PV moving together as one linear relation: a witness against stiction.
 
@@ -869,7 +870,18 @@ def linear_relation(
         signals that follow it draw a line), unless OP is a static copy of the
         error, line R^2 >= ``static_r2`` (proportional-only control: a PI's
         integral action lags a quarter period, R^2 1 / (1 + r^2) with r its
-        share at the swing, so 0.99 leaves r <= 0.1).
+        share at the swing, so 0.99 leaves r <= 0.1), or OP in phase with the
+        error at the swing's frequencies, in-phase coherence >= ``swing_coherence``
+        (averaging level control: a PI whose proportional action dominates at
+        the swing, ``Re^2 / |C|^2 = 1 / (1 + 1 / (w Ti)^2)``, so 0.75 means
+        ``w Ti >= 1.7``; a stuck valve's swing is the integral action ramping
+        OP while PV holds, OP in quadrature with the error: 0.03-0.28 measured
+        on the development family's sticky swings under 2 cycles, offsets
+        11000-13000, against 0.86-1.0 on a third of its averaging ones). The
+        figure reads the controller (its proportional share at the swing), not
+        the valve: on an integrating process a sticky valve behind such a PI
+        ramps PV rather than holding it, and is read the same; PV's own shape
+        tests (level_curve_fit, level_kink_kurtosis) keep their votes there.
     power_share : float
         The loop's frequencies: the bins holding this share of the error's
         power (largest first).
@@ -925,18 +937,6 @@ def linear_relation(
     xc, yc = x - x.mean(), y - y.mean()
     sxy, sxx, syy = float(xc @ yc), float(xc @ xc), float(yc @ yc)
     r2 = sxy * sxy / (sxx * syy) if sxx > 0 and syy > 0 else 0.0
-    if period_samples is not None and np.isfinite(period_samples) and n < min_cycles * period_samples:
-        # One long swing makes any two signals that follow it a line, up to
-        # the integral action's quarter-period lag: only OP a static copy of
-        # the error (R^2 >= static_r2: integral action under a tenth of the
-        # proportional at the swing) is read, proportional-only control.
-        if r2 >= static_r2:
-            return Discrimination("linear_relation", r2, thr, "no_stiction",
-                                  f"OP a static copy of the control error over the record (line R^2 {r2:.3f}): "
-                                  "proportional-only control, so no hold of PV while OP travels can be read "
-                                  "here", 1)
-        return _na("linear_relation", thr, f"the record holds under {min_cycles:g} cycles of "
-                   f"{period_samples:.0f} samples: too few to show OP following PV all the time")
     cyc = 4.0 * period_samples if period_samples is not None and np.isfinite(period_samples) else 256.0
     nperseg = int(min(max(256.0, cyc), max(64, n // 8)))
     nperseg = min(nperseg, n)
@@ -947,6 +947,28 @@ def linear_relation(
     ok = den > 0
     coh = np.where(ok, np.real(pxy[keep]) ** 2 / np.where(ok, den, 1.0), 0.0)
     msc = float(np.sum(coh * pyy[keep]) / np.sum(pyy[keep]))
+    if period_samples is not None and np.isfinite(period_samples) and n < min_cycles * period_samples:
+        # One long swing makes any two signals that follow it a line, up to
+        # the integral action's quarter-period lag: only OP a static copy of
+        # the error (R^2 >= static_r2: integral action under a tenth of the
+        # proportional at the swing) is read, proportional-only control; or
+        # OP in phase with the error at the swing's frequencies (averaging
+        # control: the lag is the integral action's, and a stuck valve's
+        # swing is all integral action, OP in quadrature with the error).
+        if r2 >= static_r2:
+            return Discrimination("linear_relation", r2, thr, "no_stiction",
+                                  f"OP a static copy of the control error over the record (line R^2 {r2:.3f}): "
+                                  "proportional-only control, so no hold of PV while OP travels can be read "
+                                  "here", 1)
+        if msc >= swing_coherence:
+            return Discrimination("linear_relation", msc, (float(swing_coherence), float("inf")), "no_stiction",
+                                  f"OP in phase with the control error at the swing's frequencies (in-phase "
+                                  f"coherence {msc:.2f}, line R^2 {r2:.2f}): proportional action moves OP as PV "
+                                  "moves (averaging control), not integral action ramping OP while PV holds as "
+                                  "behind a stuck valve", 1)
+        return _na("linear_relation", thr, f"the record holds under {min_cycles:g} cycles of "
+                   f"{period_samples:.0f} samples: too few to show OP following PV all the time "
+                   f"(in-phase coherence {msc:.2f})")
     value = min(r2, msc)
     says = "no_stiction" if value >= threshold else "n/a"
     why = (f"PV-OP a straight line (R^2 {r2:.2f}) and in phase at the loop's frequencies "

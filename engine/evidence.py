@@ -69,8 +69,11 @@ DIRECT_TESTS = ("stickslip_mv", "stickslip_ramp", "sp_step_response")
 #: OP clipped at its limits, makes the same shape.
 #: Readings that need PV to hold while OP travels: where OP follows the error
 #: as one in-phase linear relation (proportional-only or averaging control)
-#: no such hold can occur, so these read the controller, not the valve.
-HOLD_TESTS = ("stickslip", "stickslip_ramp", "model_slip_jump", "yamashita", "sp_step_response")
+#: no such hold can occur, so these read the controller, not the valve. The
+#: Hammerstein witness too: its gain is a valve holding through its band while
+#: OP travels, and OP fed back in phase from PV alone makes the closed-loop
+#: OP -> PV fit uninformative (Ljung 1999, System Identification, sec. 13.4).
+HOLD_TESTS = ("stickslip", "stickslip_ramp", "model_slip_jump", "yamashita", "sp_step_response", "model_witness")
 SHAPE_TESTS = ("bicoherence", "bicoherence_cubic", "area_ratio", "curve_fit_index", "op_curve_fit", "horch_xcorr",
                "level_curve_fit", "level_kink_kurtosis")
 
@@ -230,6 +233,16 @@ class DiagnoseConfig:
         0.95 therefore takes the proportional-only loops and leaves the
         averaging ones, which a PI proportional-dominant at its cycle cannot
         be told from, to the other tests.
+    linear_relation_swing_coherence : float
+        On a record under two cycles of its swing, the in-phase coherence of
+        OP on the control error at which the controller's proportional action
+        moves OP (averaging control) rather than integral action ramping it
+        while PV holds (``swing_coherence`` of
+        :func:`engine.discriminators.linear_relation`): development family,
+        offsets 11000-13000, sticky swings 0.03-0.28, averaging 0.42-1.0.
+        Read only with a recorded setpoint: without it the "error" is PV
+        about its mean, and unrecorded setpoint steps make OP follow PV in
+        phase through the process gain whatever the valve.
     linear_relation_weight : float
         Weight of its "no_stiction" vote (one test's; it also silences
         :data:`HOLD_TESTS`, which is where its strength lies).
@@ -333,6 +346,7 @@ class DiagnoseConfig:
     band_floor: float = 0.004
     band_around_fundamental: tuple[float, float] = (0.5, 2.0)
     linear_relation_threshold: float = 0.95
+    linear_relation_swing_coherence: float = 0.75
     linear_relation_weight: float = 1.0
     mv_hold_share: float = 0.5
     model_witness_min_gain: float = 0.1
@@ -640,9 +654,11 @@ def linear_relation_evidence(d: Discrimination, cfg: DiagnoseConfig) -> Evidence
     """OP and the control error one in-phase linear relation (a straight line in
     the PV-OP plane, coherent at the loop's frequencies): a witness against
     stiction, never for it (:func:`engine.discriminators.linear_relation`)."""
-    says = "no_stiction" if np.isfinite(d.value) and d.value >= cfg.linear_relation_threshold else "n/a"
-    return _vote("linear_relation", says, d.value, cfg.linear_relation_threshold,
-                 cfg.linear_relation_weight, d.reason)
+    # the test's own threshold: the line's (cfg.linear_relation_threshold), or
+    # on a record under two swings the in-phase coherence's
+    thr = float(d.threshold[0]) if np.isfinite(d.threshold[0]) else cfg.linear_relation_threshold
+    says = "no_stiction" if d.says == "no_stiction" and np.isfinite(d.value) and d.value >= thr else "n/a"
+    return _vote("linear_relation", says, d.value, thr, cfg.linear_relation_weight, d.reason)
 
 
 def silence_linear(evidence: list[Evidence]) -> list[Evidence]:

@@ -257,6 +257,29 @@ def test_linear_relation_reads_proportional_only_control_on_a_short_record():
     assert d.says == "no_stiction" and "static copy" in d.reason
 
 
+def test_linear_relation_reads_averaging_control_on_a_short_record():
+    """Under 2 cycles a PI whose proportional action dominates at the swing
+    (averaging level control, w Ti large) keeps OP in phase with the error:
+    read as no stiction (issue 17: averaging level loops left without a vote)."""
+    op, e = _p_only_level(n=1500, kc=1.0, ti=400.0)
+    d = linear_relation(op, e, period_samples=1000.0)
+    assert d.says == "no_stiction" and "in phase" in d.reason, d.reason
+
+
+def test_linear_relation_short_record_sticky_cycle_is_not_read_as_averaging():
+    """A sticky valve's cycle under PI on a self-regulating process is the
+    integral action ramping OP while PV holds: OP in quadrature with the
+    error, so 1.5 cycles of it give no witness against."""
+    from engine.simulate import PI, fopdt, simulate_loop
+    from engine.valves import Choudhury
+
+    sim = simulate_loop(fopdt(1.0, 20.0, 2.0), PI(0.8, 30.0, 1.0), Choudhury(4.0, 1.0), 5000,
+                        noise_var=0.02**2, rng=0)
+    e = sim.sp - sim.pv
+    d = linear_relation(sim.op[-900:], e[-900:], period_samples=600.0)
+    assert d.says == "n/a" and "under 2 cycles" in d.reason, d.reason
+
+
 # ----------------------------------------------------------------- setpoint steps (issue 17)
 
 def _step_loop(valve, *, seed=0, n=9000, noise=0.02, slow_integral=20.0):
