@@ -33,7 +33,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 from bench_isdb import SUITES  # noqa: E402
-from dev_family import DEV_CLASSES, dev_family  # noqa: E402
+from dev_family import DEV_CLASSES, DEV_SEED0, dev_family, dev_ranges, generate_dev  # noqa: E402
 
 from engine.diagnose import diagnose  # noqa: E402
 from engine.probability import FEATURES, features  # noqa: E402
@@ -55,11 +55,27 @@ def _record(group: str, name: str, loop, label: str) -> dict:
             "verdict": d.verdict}
 
 
+def dev_model_check(per_class: int) -> list[tuple[str, object, str]]:
+    """``per_class`` development loops of the test family's class h (one hidden effect on a
+    sticky valve, or none), on the development ranges and seeds of their own (``DEV_SEED0 +
+    10_000 * len(DEV_CLASSES) + i``, below the test family's): the family the probability is
+    judged on is 44 % class h (its default_count), which bench/dev_family.py's classes do not
+    hold, so without it the fitted prior of a quiet loop is that of the other classes."""
+    R = dev_ranges()
+    seed0 = DEV_SEED0 + 10_000 * len(DEV_CLASSES)
+    out = []
+    for i in range(per_class):
+        case = generate_dev("h_model_check", seed0 + i, R)
+        out.append((f"dev/{case.name}", case.loop, case.truth["label"]))
+    return out
+
+
 def collect(per_class: int, cache: pathlib.Path, only: list[str] | None = None,
             dev_classes: tuple[str, ...] = DEV_CLASSES) -> list[dict]:
     out = []
     t0 = time.perf_counter()
-    groups = [(s, SUITES[s]) for s in SUITES] + [("dev_family", lambda: dev_family(per_class, dev_classes))]
+    groups = [(s, SUITES[s]) for s in SUITES] + [("dev_family", lambda: dev_family(per_class, dev_classes)),
+                                                 ("dev_family_h", lambda: dev_model_check(per_class))]
     groups = [g for g in groups if only is None or g[0] in only]
     for group, make in groups:
         for name, loop, label in make():
@@ -82,14 +98,14 @@ def class_weights(recs: list[dict], per_class_weight: bool) -> np.ndarray:
 
     counts = {k: float(v.get("default_count", 0)) for k, v in fam.ranges()["classes"].items()}
     counts["bh_sp_steps_healthy"] = counts["b_sp_steps_no_cycle"]
-    dev = [r for r in recs if r["group"] == "dev_family"]
+    dev = [r for r in recs if r["group"].startswith("dev_family")]
     per = {}
     for r in dev:
         cls = r["name"].split("/")[1]
         per[cls] = per.get(cls, 0) + 1
     mean_count = float(np.mean([counts[c] for c in per])) if per else 1.0
     return np.array([counts[r["name"].split("/")[1]] / mean_count * (len(dev) / len(per)) / per[r["name"].split("/")[1]]
-                     if r["group"] == "dev_family" else 1.0 for r in recs])
+                     if r["group"].startswith("dev_family") else 1.0 for r in recs])
 
 
 def _design(recs: list[dict]) -> tuple[np.ndarray, np.ndarray]:
@@ -230,7 +246,7 @@ def main(argv: list[str] | None = None) -> None:
     p = 1.0 / (1.0 + np.exp(-(b0 + X @ w)))
     reliability(p, y)
     verdict_figures(p, y, args.p_lo, args.p_hi)
-    dev = np.array([r["group"] == "dev_family" for r in keep])
+    dev = np.array([r["group"].startswith("dev_family") for r in keep])
     if dev.any():
         reliability(p[dev], y[dev], "development family only, unweighted")
         verdict_figures(p[dev], y[dev], args.p_lo, args.p_hi)
