@@ -175,6 +175,18 @@ def fit_new(X: np.ndarray, y: np.ndarray, offset: np.ndarray, l2: float) -> np.n
     return w
 
 
+def rescale(X: np.ndarray, y: np.ndarray, sw: np.ndarray) -> tuple[float, float]:
+    """Platt (1999) scaling of the calibrated model's logit: ``logit P' = a z + b`` with ``z``
+    :data:`engine.probability.STICTION_MODEL`'s logit, fitted (sample-weighted, unpenalised) on
+    the development loops. A monotone map: it keeps every loop's rank and, with ``p_lo`` and
+    ``p_hi`` mapped the same way, every verdict, and moves only the probability shown."""
+    from engine.probability import STICTION_MODEL as M
+
+    z = M.intercept + X @ np.array([M.coef.get(k, 0.0) for k in FEATURES])
+    b, w = _fit_logistic(z[:, None], y, 0.0, sw)
+    return float(w[0]), float(b)
+
+
 def reliability(p: np.ndarray, y: np.ndarray, what: str = "development") -> None:
     print(f"\nreliability ({what}): bin, loops, mean P, observed sticky share")
     for a, b in ((0, .2), (.2, .4), (.4, .6), (.6, .8), (.8, 1.0001)):
@@ -207,6 +219,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--p-hi", type=float, default=0.65)
     ap.add_argument("--class-weights", action="store_true",
                     help="weight the development-family loops by their class's share of the judged family")
+    ap.add_argument("--fit-groups", help="comma-separated groups the fit reads (e.g. dev_family,dev_family_h); "
+                    "default every collected loop")
+    ap.add_argument("--rescale", action="store_true",
+                    help="fit only a Platt scaling (a, b) of the calibrated model's logit (verdicts kept: "
+                    "p_lo and p_hi mapped the same way)")
     ap.add_argument("--only", help="comma-separated features to fit alone, the calibrated model "
                     "(engine.probability.STICTION_MODEL) held fixed for the rest")
     args = ap.parse_args(argv)
@@ -217,8 +234,25 @@ def main(argv: list[str] | None = None) -> None:
     if not args.fit:
         return
     keep = [r for r in recs if r["label"] is not None and not r["pv_frozen"]]
+    if args.fit_groups:
+        keep = [r for r in keep if r["group"] in args.fit_groups.split(",")]
     X, y = _design(keep)
     sw = class_weights(keep, args.class_weights)
+    if args.rescale:
+        from engine.probability import STICTION_MODEL as M
+
+        a, b = rescale(X, y, sw)
+        lg = lambda q: math.log(q / (1.0 - q))  # noqa: E731
+        p_lo, p_hi = (1.0 / (1.0 + math.exp(-(a * lg(q) + b))) for q in (M.p_lo, M.p_hi))
+        print(f"{len(y)} development loops ({int(y.sum())} sticky), Platt scaling a {a:.4f}, b {b:.4f}; "
+              f"p_lo {M.p_lo} -> {p_lo:.3f}, p_hi {M.p_hi} -> {p_hi:.3f}")
+        print(f"intercept={a * M.intercept + b:.3f},")
+        print("coef={" + ", ".join(f'"{k}": {a * v:.3f}' for k, v in M.coef.items()) + "}")
+        z = M.intercept + X @ np.array([M.coef.get(k, 0.0) for k in FEATURES])
+        p = 1.0 / (1.0 + np.exp(-(a * z + b)))
+        reliability(p, y)
+        verdict_figures(p, y, p_lo, p_hi)
+        return
     if args.only:
         from engine.probability import STICTION_MODEL as M
 
