@@ -637,7 +637,7 @@ def _run_tests(loop: Loop, pv: np.ndarray, op: np.ndarray, e: np.ndarray, mv: np
     ss_mv = _run(failures, "stickslip_mv", find_stickslip, op, mv) if mv is not None else None
     linear = (_run(failures, "linear_relation", disc.linear_relation, op, e,
                    cycle if np.isfinite(cycle) else None, threshold=cfg.linear_relation_threshold,
-                   swing_coherence=(cfg.linear_relation_swing_coherence if loop.sp is not None
+                   swing_coherence=(cfg.linear_relation_swing_coherence if loop.sp is not None and not integrating
                                     else float("inf")))
               if not (ss is not None and ss.pv_frozen) else None)
     # the setpoint's steps read as bench tests (a recorded SP only; e = SP - PV)

@@ -240,9 +240,12 @@ class DiagnoseConfig:
         while PV holds (``swing_coherence`` of
         :func:`engine.discriminators.linear_relation`): development family,
         offsets 11000-13000, sticky swings 0.03-0.28, averaging 0.42-1.0.
-        Read only with a recorded setpoint: without it the "error" is PV
+        Read only with a recorded setpoint (without it the "error" is PV
         about its mean, and unrecorded setpoint steps make OP follow PV in
-        phase through the process gain whatever the valve.
+        phase through the process gain whatever the valve) and not on a level
+        loop (behind an integrator a stuck valve ramps PV instead of holding
+        it, and OP follows that ramp in phase: a slow sticky level loop, Kc
+        0.5 and Ti 100 s over 1000 samples, S 8 and J 4, reads 0.95-0.96).
     linear_relation_weight : float
         Weight of its "no_stiction" vote (one test's; it also silences
         :data:`HOLD_TESTS`, which is where its strength lies).
