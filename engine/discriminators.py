@@ -880,8 +880,9 @@ def linear_relation(
         11000-13000, against 0.86-1.0 on a third of its averaging ones). The
         figure reads the controller (its proportional share at the swing), not
         the valve: on an integrating process a sticky valve behind such a PI
-        ramps PV rather than holding it, and is read the same; PV's own shape
-        tests (level_curve_fit, level_kink_kurtosis) keep their votes there.
+        ramps PV rather than holding it, and is read the same, so
+        :func:`engine.diagnose.diagnose` reads it only on loops not declared
+        level, with a recorded setpoint.
     power_share : float
         The loop's frequencies: the bins holding this share of the error's
         power (largest first).
