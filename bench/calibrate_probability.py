@@ -33,7 +33,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 from bench_isdb import SUITES  # noqa: E402
-from dev_family import DEV_CLASSES, dev_family  # noqa: E402
+from dev_family import DEV_CLASSES, DEV_SEED0, dev_family, dev_ranges, generate_dev  # noqa: E402
 
 from engine.diagnose import diagnose  # noqa: E402
 from engine.probability import FEATURES, features  # noqa: E402
@@ -55,11 +55,27 @@ def _record(group: str, name: str, loop, label: str) -> dict:
             "verdict": d.verdict}
 
 
+def dev_model_check(per_class: int) -> list[tuple[str, object, str]]:
+    """``per_class`` development loops of the test family's class h (one hidden effect on a
+    sticky valve, or none), on the development ranges and seeds of their own (``DEV_SEED0 +
+    10_000 * len(DEV_CLASSES) + i``, below the test family's): the family the probability is
+    judged on is 44 % class h (its default_count), which bench/dev_family.py's classes do not
+    hold, so without it the fitted prior of a quiet loop is that of the other classes."""
+    R = dev_ranges()
+    seed0 = DEV_SEED0 + 10_000 * len(DEV_CLASSES)
+    out = []
+    for i in range(per_class):
+        case = generate_dev("h_model_check", seed0 + i, R)
+        out.append((f"dev/{case.name}", case.loop, case.truth["label"]))
+    return out
+
+
 def collect(per_class: int, cache: pathlib.Path, only: list[str] | None = None,
             dev_classes: tuple[str, ...] = DEV_CLASSES) -> list[dict]:
     out = []
     t0 = time.perf_counter()
-    groups = [(s, SUITES[s]) for s in SUITES] + [("dev_family", lambda: dev_family(per_class, dev_classes))]
+    groups = [(s, SUITES[s]) for s in SUITES] + [("dev_family", lambda: dev_family(per_class, dev_classes)),
+                                                 ("dev_family_h", lambda: dev_model_check(per_class))]
     groups = [g for g in groups if only is None or g[0] in only]
     for group, make in groups:
         for name, loop, label in make():
@@ -82,14 +98,14 @@ def class_weights(recs: list[dict], per_class_weight: bool) -> np.ndarray:
 
     counts = {k: float(v.get("default_count", 0)) for k, v in fam.ranges()["classes"].items()}
     counts["bh_sp_steps_healthy"] = counts["b_sp_steps_no_cycle"]
-    dev = [r for r in recs if r["group"] == "dev_family"]
+    dev = [r for r in recs if r["group"].startswith("dev_family")]
     per = {}
     for r in dev:
         cls = r["name"].split("/")[1]
         per[cls] = per.get(cls, 0) + 1
     mean_count = float(np.mean([counts[c] for c in per])) if per else 1.0
     return np.array([counts[r["name"].split("/")[1]] / mean_count * (len(dev) / len(per)) / per[r["name"].split("/")[1]]
-                     if r["group"] == "dev_family" else 1.0 for r in recs])
+                     if r["group"].startswith("dev_family") else 1.0 for r in recs])
 
 
 def _design(recs: list[dict]) -> tuple[np.ndarray, np.ndarray]:
@@ -159,6 +175,18 @@ def fit_new(X: np.ndarray, y: np.ndarray, offset: np.ndarray, l2: float) -> np.n
     return w
 
 
+def rescale(X: np.ndarray, y: np.ndarray, sw: np.ndarray) -> tuple[float, float]:
+    """Platt (1999) scaling of the calibrated model's logit: ``logit P' = a z + b`` with ``z``
+    :data:`engine.probability.STICTION_MODEL`'s logit, fitted (sample-weighted, unpenalised) on
+    the development loops. A monotone map: it keeps every loop's rank and, with ``p_lo`` and
+    ``p_hi`` mapped the same way, every verdict, and moves only the probability shown."""
+    from engine.probability import STICTION_MODEL as M
+
+    z = M.intercept + X @ np.array([M.coef.get(k, 0.0) for k in FEATURES])
+    b, w = _fit_logistic(z[:, None], y, 0.0, sw)
+    return float(w[0]), float(b)
+
+
 def reliability(p: np.ndarray, y: np.ndarray, what: str = "development") -> None:
     print(f"\nreliability ({what}): bin, loops, mean P, observed sticky share")
     for a, b in ((0, .2), (.2, .4), (.4, .6), (.6, .8), (.8, 1.0001)):
@@ -191,6 +219,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--p-hi", type=float, default=0.65)
     ap.add_argument("--class-weights", action="store_true",
                     help="weight the development-family loops by their class's share of the judged family")
+    ap.add_argument("--fit-groups", help="comma-separated groups the fit reads (e.g. dev_family,dev_family_h); "
+                    "default every collected loop")
+    ap.add_argument("--rescale", action="store_true",
+                    help="fit only a Platt scaling (a, b) of the calibrated model's logit (verdicts kept: "
+                    "p_lo and p_hi mapped the same way)")
     ap.add_argument("--only", help="comma-separated features to fit alone, the calibrated model "
                     "(engine.probability.STICTION_MODEL) held fixed for the rest")
     args = ap.parse_args(argv)
@@ -201,8 +234,25 @@ def main(argv: list[str] | None = None) -> None:
     if not args.fit:
         return
     keep = [r for r in recs if r["label"] is not None and not r["pv_frozen"]]
+    if args.fit_groups:
+        keep = [r for r in keep if r["group"] in args.fit_groups.split(",")]
     X, y = _design(keep)
     sw = class_weights(keep, args.class_weights)
+    if args.rescale:
+        from engine.probability import STICTION_MODEL as M
+
+        a, b = rescale(X, y, sw)
+        lg = lambda q: math.log(q / (1.0 - q))  # noqa: E731
+        p_lo, p_hi = (1.0 / (1.0 + math.exp(-(a * lg(q) + b))) for q in (M.p_lo, M.p_hi))
+        print(f"{len(y)} development loops ({int(y.sum())} sticky), Platt scaling a {a:.4f}, b {b:.4f}; "
+              f"p_lo {M.p_lo} -> {p_lo:.3f}, p_hi {M.p_hi} -> {p_hi:.3f}")
+        print(f"intercept={a * M.intercept + b:.3f},")
+        print("coef={" + ", ".join(f'"{k}": {a * v:.3f}' for k, v in M.coef.items()) + "}")
+        z = M.intercept + X @ np.array([M.coef.get(k, 0.0) for k in FEATURES])
+        p = 1.0 / (1.0 + np.exp(-(a * z + b)))
+        reliability(p, y)
+        verdict_figures(p, y, p_lo, p_hi)
+        return
     if args.only:
         from engine.probability import STICTION_MODEL as M
 
@@ -230,7 +280,7 @@ def main(argv: list[str] | None = None) -> None:
     p = 1.0 / (1.0 + np.exp(-(b0 + X @ w)))
     reliability(p, y)
     verdict_figures(p, y, args.p_lo, args.p_hi)
-    dev = np.array([r["group"] == "dev_family" for r in keep])
+    dev = np.array([r["group"].startswith("dev_family") for r in keep])
     if dev.any():
         reliability(p[dev], y[dev], "development family only, unweighted")
         verdict_figures(p[dev], y[dev], args.p_lo, args.p_hi)
