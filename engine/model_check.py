@@ -216,10 +216,6 @@ class ModelCheckConfig:
         The slip-jump evidence averages the residual over a window from the
         dead time on, an eighth of the period long (8.0), at least 3 samples,
         after each of at least 3 slips (1b8bd94).
-    search_rounds, settled_log_pole : int, float
-        J (and the linear part) are searched in at most 2 rounds; a round
-        whose refit moved the pole by less than 0.1 in log and kept the delay
-        ends the search (the J grid would not move either) (8d096f8).
     slip_j_fine : (float, float, int)
         The fine J grid around the coarse best: ``J + step * S *
         numpy.linspace(-w, w, n)`` with (step, w, n) = (0.1, 0.8, 9): 8 % of S
@@ -329,8 +325,6 @@ class ModelCheckConfig:
     min_slips: int = 3
     slip_window_divisor: float = 8.0
     slip_window_min: int = 3
-    search_rounds: int = 2
-    settled_log_pole: float = 0.1
     slip_j_fine: tuple[float, float, int] = (0.1, 0.8, 9)
     drift_grid: tuple[float, int] = (1.2, 9)
     drift_fine: tuple[float, int] = (0.15, 5)
@@ -893,24 +887,19 @@ def _ext_slip_jump(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitt
               f"residual std in the slip direction")
     else:
         ev = "the J=0 valve barely moves while the loop oscillates"
-    # J and the linear part trade off (a larger jump with a smaller gain): two
-    # rounds of a J grid with the linear part fixed, each refitted in full
-    base = cur.spec
-    out = None
+    # J and the linear part trade off (a larger jump with a smaller gain, a
+    # slower lag): the J = 0 baseline's lag is biased by the jump it misses, so
+    # every J of the coarse grid is fitted with the whole linear grid, then J is
+    # refined with the best one's linear part fixed (development, class h seed
+    # 8013110, the model's own valve with J = 0.9 S: pole 0.85 at J = 0, 0.96 at
+    # the truth; with the J = 0 pole no J of the grid fits better than J = 0)
     step, w_fine, n_fine = cfg.slip_j_fine
-    for _ in range(cfg.search_rounds):
-        grid = S * np.linspace(*cfg.slip_j_grid)
-        cands = [replace(base, J=float(j)) for j in grid]
-        best = _best(cands[0], cands[1:], data)
-        fine = best.spec.J + step * S * np.linspace(-w_fine, w_fine, n_fine)
-        best = _best_of([replace(base, J=float(j)) for j in fine if j > 0], data) or best
-        full = _fit(best.spec, data, search="full")
-        if out is None or full.rss_fit < out.rss_fit:
-            out = full
-        if full.spec.d == base.d and abs(np.log(full.spec.a / base.a)) < cfg.settled_log_pole:
-            break  # the linear part did not move: the J grid would not either
-        base = replace(cur.spec, a=full.spec.a, d=full.spec.d)
-    assert out is not None  # the loop ran at least once
+    grid = S * np.linspace(*cfg.slip_j_grid)
+    best = min((_fit(replace(cur.spec, J=float(j)), data, search="full", held=False) for j in grid),
+               key=lambda f: f.rss_fit)
+    fine = best.spec.J + step * S * np.linspace(-w_fine, w_fine, n_fine)
+    best = _best_of([best.spec] + [replace(best.spec, J=float(j)) for j in fine if j > 0], data) or best
+    out = _fit(best.spec, data, search="full")
     # the band is a prior (an ellipse or cluster estimate) and with J > 0 the
     # fit is very sensitive to it (a band a few per cent too wide freezes the
     # valve on cycles that barely pass it): try it either side at the chosen J
