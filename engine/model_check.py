@@ -87,6 +87,7 @@ from engine.linear_fit import (
 from engine.series import dominant_period, fill_gaps, peak_frequency, welch_spectra
 from engine.split import Split, make_split
 from engine.types import Loop
+from engine.valves import KERNEL_CHOUDHURY, KERNEL_KANO, KERNEL_TLBT
 
 __all__ = ["CAUSES", "UNEXPLAINED_NRMSE", "Finding", "ModelCheck", "ModelCheckConfig", "ModelStep", "check_model",
            "unexplained_note"]
@@ -349,6 +350,8 @@ class ModelCheckConfig:
     min_dm_z: float = 2.0
     band_factors: tuple[float, ...] = (0.5, 0.7, 0.85, 0.93, 1.07, 1.15, 1.4, 2.0)
     band_fine: tuple[float, int] = (0.02, 2)
+    structure_kernels: tuple[int, ...] = (KERNEL_CHOUDHURY, KERNEL_KANO)
+    structure_bands: tuple[float, ...] = (0.8, 1.0, 1.2)
     quant_sigma_grid: tuple[float, ...] = (0.0, 0.1, 0.2, 0.3, 0.5, 0.75)
     evidenced_min_gain: float = 0.05
     still_pv_rel: float = 1e-9
@@ -543,16 +546,18 @@ class _Spec:
     a: float = 0.5
     d: int = 1
     nb: int = 2
+    kid: int = KERNEL_CHOUDHURY          # friction model (engine.valves kernel id)
 
 
 @dataclass(frozen=True)
 class _Context:
-    """What every extension reads: the period, the settings, OP's span factor, the archive."""
+    """What every extension reads: the period, the settings, OP's span factor, the archive, the prior band."""
 
     per: float
     cfg: ModelCheckConfig
     g: float
     archive: ArchiveFlags
+    S0: float = 0.0          # the prior band (span units)
 
 
 @dataclass(frozen=True)
@@ -600,7 +605,7 @@ class _Data:
         # normal equations from every stride-th row where the period forbids
         # decimating further: the simulation still runs at every sample
         self.stride = max(1, int(np.ceil(n_fit / cfg.max_fit_rows)))
-        self.valves: dict[tuple[float, float, float], tuple[np.ndarray, int]] = {}
+        self.valves: dict[tuple[float, float, float, int], tuple[np.ndarray, int]] = {}
         self.loads: dict[float, np.ndarray] = {}
         self.no_loads = np.zeros((0, self.n))
         self.pv_archived: np.ndarray | None = None
@@ -608,7 +613,7 @@ class _Data:
         # OP at the loop's own sampling (the integrator's valve, _valve_full_rate)
         self.op_full = op
         self.q = 1
-        self.valves_full: dict[tuple[float, float, float], tuple[np.ndarray, int]] = {}
+        self.valves_full: dict[tuple[float, float, float, int], tuple[np.ndarray, int]] = {}
 
     def set_archive(self, kind: str, cfg: ArchiveConfig) -> None:
         """Mark the stored points of a compressed PV (NaN elsewhere) for fitting.
@@ -674,10 +679,10 @@ def _valve_and_burn_in(spec: _Spec, data: _Data) -> tuple[np.ndarray, int]:
     """
     if spec.integrating and data.q > 1:
         return _valve_full_rate(spec, data)
-    key = (spec.S, spec.J, spec.dS)
+    key = (spec.S, spec.J, spec.dS, spec.kid)
     if key in data.valves:
         return data.valves[key]
-    data.valves[key] = valve_burn_in(data.op, spec.S, spec.J, spec.dS, cap=data.n_fit // 2)
+    data.valves[key] = valve_burn_in(data.op, spec.S, spec.J, spec.dS, cap=data.n_fit // 2, kid=spec.kid)
     return data.valves[key]
 
 
@@ -692,11 +697,11 @@ def _valve_full_rate(spec: _Spec, data: _Data) -> tuple[np.ndarray, int]:
     integrator's validation NRMSE 0.89, 0.61, 1.06 with the valve run on every
     second OP sample, 0.08, 0.04, 0.08 with this. Cached per (S, J, dS).
     """
-    key = (spec.S, spec.J, spec.dS)
+    key = (spec.S, spec.J, spec.dS, spec.kid)
     if key in data.valves_full:
         return data.valves_full[key]
     q, n = data.q, data.n
-    v, lo = valve_burn_in(data.op_full, spec.S, spec.J, spec.dS, cap=(data.n_fit * q) // 2)
+    v, lo = valve_burn_in(data.op_full, spec.S, spec.J, spec.dS, cap=(data.n_fit * q) // 2, kid=spec.kid)
     v = np.r_[v, np.full(n * q - v.size, v[-1])] if v.size < n * q else v[: n * q]
     data.valves_full[key] = (np.ascontiguousarray(v.reshape(n, q).mean(axis=1)), -(-lo // q))
     return data.valves_full[key]
@@ -817,10 +822,14 @@ def _fmt(x: float) -> str:
     return f"{x:.3g}"
 
 
+#: The friction models' names in the model descriptions.
+_VALVE_NAMES = {KERNEL_CHOUDHURY: "Choudhury", KERNEL_KANO: "Kano", KERNEL_TLBT: "He"}
+
+
 def _describe(spec: _Spec, lin: LinearFit, ts: float, g: float) -> str:
     S = spec.S / g
     J = spec.J / g
-    parts = [f"Choudhury valve S={_fmt(S)}, J={_fmt(J)}"]
+    parts = [f"{_VALVE_NAMES[spec.kid]} valve S={_fmt(S)}, J={_fmt(J)}"]
     if spec.dS:
         parts[0] += f" (S drifting {_fmt((spec.S - spec.dS / 2) / g)} -> {_fmt((spec.S + spec.dS / 2) / g)})"
     if spec.beta:
@@ -894,9 +903,14 @@ def _ext_slip_jump(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitt
     # 8013110, the model's own valve with J = 0.9 S: pole 0.85 at J = 0, 0.96 at
     # the truth; with the J = 0 pole no J of the grid fits better than J = 0)
     step, w_fine, n_fine = cfg.slip_j_fine
-    grid = S * np.linspace(*cfg.slip_j_grid)
-    best = min((_fit(replace(cur.spec, J=float(j)), data, search="full", held=False) for j in grid),
-               key=lambda f: f.rss_fit)
+    # a valve read as Kano's at J = 0 (the integrating structure's choice) is
+    # also tried as Choudhury's at the prior band: a Choudhury valve that jumps
+    # is nearer Kano's without the jump than its own
+    bases = [cur.spec] + ([replace(cur.spec, kid=KERNEL_CHOUDHURY, S=ctx.S0)]
+                          if cur.spec.kid != KERNEL_CHOUDHURY and ctx.S0 > 0 else [])
+    best = min((_fit(replace(b, J=float(b.S * r)), data, search="full", held=False)
+                for b in bases for r in np.linspace(*cfg.slip_j_grid)), key=lambda f: f.rss_fit)
+    S = best.spec.S
     fine = best.spec.J + step * S * np.linspace(-w_fine, w_fine, n_fine)
     best = _best_of([best.spec] + [replace(best.spec, J=float(j)) for j in fine if j > 0], data) or best
     out = _fit(best.spec, data, search="full")
@@ -990,18 +1004,21 @@ def _ext_disturbance(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fi
     return ev, _fit(best.spec, data, search="wide")
 
 
-def _ext_integrating(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] | None:
-    if cur.spec.integrating:
-        return None
+def _integrating_evidence(cur: _Fitted, data: _Data, ctx: _Context) -> str:
+    """The integrator's evidence: the residual's correlation with the running integral of the valve."""
     r = (data.pv - cur.sim)[: data.n_fit]
     v = cur.v[: data.n_fit]
     iv = np.cumsum(v - np.mean(v))
     ok = np.isfinite(r)
     c = float(np.corrcoef(r[ok], iv[ok])[0, 1]) if ok.sum() > ctx.cfg.min_corr_samples and np.std(iv) > 0 else 0.0
-    ev = (f"the residual follows the running integral of the valve position (r = {_fmt(abs(c))}): "
-          "PV keeps moving while the valve rests off its mean")
-    f = _fit(replace(cur.spec, integrating=True), data, search="full")
-    return ev, f
+    return (f"the residual follows the running integral of the valve position (r = {_fmt(abs(c))}): "
+            "PV keeps moving while the valve rests off its mean")
+
+
+def _ext_integrating(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] | None:
+    if cur.spec.integrating:
+        return None
+    return _integrating_evidence(cur, data, ctx), _fit(replace(cur.spec, integrating=True), data, search="full")
 
 
 def _ext_nonlinearity(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] | None:
@@ -1080,7 +1097,9 @@ def _extension_sentence(cause: str, spec: _Spec, before: float, after: float, ts
     what = {
         "slip_jump": lambda: f"freed the slip jump: J = {_fmt(spec.J / g)} (S = {_fmt(spec.S / g)})",
         "external_disturbance": lambda: f"added a sinusoidal load of period {_fmt(ts / (spec.f_dist or nan))} s",
-        "integrating_process": lambda: "replaced the first-order lag by an integrator with dead time",
+        "integrating_process": lambda: ("replaced the first-order lag by an integrator with dead time"
+                                        + (f" ({_VALVE_NAMES[spec.kid]} valve, S = {_fmt(spec.S / g)})"
+                                           if spec.kid != KERNEL_CHOUDHURY else "")),
         "valve_nonlinearity": lambda: (
             f"added an installed characteristic ({'equal-percentage' if spec.beta > 0 else 'quick-opening'}"
             f"-like, beta = {_fmt(spec.beta)}: gain x{_fmt(np.exp(abs(spec.beta)) if spec.beta else 1.0)} "
@@ -1118,22 +1137,38 @@ def _integrating_structure(base: _Fitted, data: _Data,
     between equals, made before any extension competes with it (a slow lag,
     tau of several cycles, and an integrator fit a few cycles almost alike;
     another cause's extension on the lag would win the first round and leave
-    the integrator a model it no longer improves). The gate is the search's
-    own ``min_gain`` (0.10): at 0.05 ISDB PAP7, an external disturbance by the
-    database's description, was called integrating (validation gain 0.08, test
-    -1.00); every integrator kept on 40 development loops (bench/dev_family.py's
-    class h, seeds 300000-300181: 20 integrating, 20 controls) gained >= 0.14.
+    the integrator a model it no longer improves).
+
+    Both structures get the same valve: the friction model (``structure_kernels``:
+    Choudhury's and Kano's) and the band (the prior times ``structure_bands``)
+    of the lowest fit-part RSS for each. An integrator keeps every valve error
+    as a lasting offset, so it predicts only with the valve model that fits
+    (development, class h seed 8013003, a He valve on a level loop: validation
+    NRMSE of the integrator 0.97 on Choudhury's valve, 0.10 on Kano's or the
+    true valve position; the lag 0.32 and 0.14). The
+    gate is the search's own ``min_gain`` (0.10) over the better of the
+    baseline and the lag with that valve: at 0.05 ISDB PAP7, an external
+    disturbance by the database's description, was called integrating
+    (validation gain 0.08, test -1.00).
 
     Returns ``[(cause, evidence, fitted)]``, empty where the self-regulating
     baseline explains the validation part about as well.
     """
-    out = _ext_integrating(base, data, ctx)
-    if out is None:
+    cfg = ctx.cfg
+    S = base.spec.S
+    specs = [replace(base.spec, S=float(S * f), kid=k) for k in cfg.structure_kernels
+             for f in (cfg.structure_bands if S > 0 else (1.0,))]
+
+    def best(integrating: bool) -> _Fitted:
+        fits = (_fit(replace(sp, integrating=integrating), data, search="full", held=False) for sp in specs)
+        return _fit(min(fits, key=lambda f: f.rss_fit).spec, data, search="full")
+
+    integ, lag = best(True), best(False)
+    b = min(base.nrmse_val, lag.nrmse_val)
+    a = integ.nrmse_val
+    if not (np.isfinite(a) and np.isfinite(b)) or b <= 0 or 1 - a / b < cfg.min_gain:
         return []
-    b, a = base.nrmse_val, out[1].nrmse_val
-    if not (np.isfinite(a) and np.isfinite(b)) or b <= 0 or 1 - a / b < ctx.cfg.min_gain:
-        return []
-    return [("integrating_process", *out)]
+    return [("integrating_process", _integrating_evidence(base, data, ctx), integ)]
 
 
 def _n_eff(r: np.ndarray, cfg: ModelCheckConfig) -> float:
@@ -1388,7 +1423,7 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None,
     poles = tau_grid(tau_max, LINEAR_FIT.n_poles)
     data = _Data(op, pv, ts, sq, delays, poles, cfg)
     data.op_full, data.q = np.ascontiguousarray(op_full), q
-    ctx = _Context(per=per, cfg=cfg, g=g, archive=detect_archive(split.fit_of(pv_full)))
+    ctx = _Context(per=per, cfg=cfg, g=g, archive=detect_archive(split.fit_of(pv_full)), S0=float(S) * g)
     if ctx.archive.compressed:
         data.set_archive(ctx.archive.kind, ArchiveConfig())
 
