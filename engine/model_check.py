@@ -279,6 +279,17 @@ class ModelCheckConfig:
         as the expected reading of a model that errs by sigma, sigma on this
         grid in lattice steps ((0 .. 0.75): 0 the plain rounding; past a step
         the staircase is smoothed away), chosen on the fit part.
+    structure_kernels, structure_bands, structure_blind_bands : tuple
+        The integrating structure (:func:`_integrating_structure`) gives the
+        integrator and the lag the valve of the lowest fit-part RSS among these
+        friction models (engine.valves' Choudhury and Kano kernels) and bands:
+        the prior times (0.8, 1.0, 1.2), or, with no prior band (S = 0), a
+        linear valve and (0.25, 0.5) times OP's 5-95 percentile swing on the
+        fit part (development, class h offsets 11000-13000, the loops diagnose
+        checks: integrating named 7 -> 25 of 50, controls with a finding 4 -> 3
+        of 52;
+        tests/engine/test_model_check_integrating.py's two diagnosed level
+        loops given S = 0 are named).
     evidenced_min_gain : float
         Smallest validation gain of a quantization (coarse lattice) or
         compression finding that the archive detector shows
@@ -352,6 +363,7 @@ class ModelCheckConfig:
     band_fine: tuple[float, int] = (0.02, 2)
     structure_kernels: tuple[int, ...] = (KERNEL_CHOUDHURY, KERNEL_KANO)
     structure_bands: tuple[float, ...] = (0.8, 1.0, 1.2)
+    structure_blind_bands: tuple[float, ...] = (0.25, 0.5)
     quant_sigma_grid: tuple[float, ...] = (0.0, 0.1, 0.2, 0.3, 0.5, 0.75)
     evidenced_min_gain: float = 0.05
     still_pv_rel: float = 1e-9
@@ -1156,8 +1168,13 @@ def _integrating_structure(base: _Fitted, data: _Data,
     """
     cfg = ctx.cfg
     S = base.spec.S
-    specs = [replace(base.spec, S=float(S * f), kid=k) for k in cfg.structure_kernels
-             for f in (cfg.structure_bands if S > 0 else (1.0,))]
+    if S > 0:
+        bands = [S * f for f in cfg.structure_bands]
+    else:
+        # no prior band: a linear valve, and bands read off OP's swing
+        lo, hi = np.nanpercentile(data.op[: data.n_fit], list(cfg.operating_percentiles))
+        bands = [0.0] + [float(hi - lo) * f for f in cfg.structure_blind_bands]
+    specs = [replace(base.spec, S=float(b), kid=k) for k in cfg.structure_kernels for b in bands]
 
     def best(integrating: bool) -> _Fitted:
         fits = (_fit(replace(sp, integrating=integrating), data, search="full", held=False) for sp in specs)

@@ -77,13 +77,9 @@ def test_a_level_loop_tagged_other_is_found_integrating(kw):
 
 # Through engine.diagnose the tag still decides the S the check is given (the detection's
 # integrating branch): tagged "other", seed 1 is not found sticky (no model check); seed 1
-# tagged "level" and seed 3 tagged "other" get S = 0, with which the integrator does not
-# win on the validation part (measured; the other five are named).
-DIAGNOSED = [pytest.param(kw, tag, marks=pytest.mark.xfail(
-    strict=True, reason="diagnose gives the check S = 0 (a linear valve): measured "
-                        "integrating_process not named")) if (kw["seed"], tag) in ((1, "level"), (3, "other"))
-    else (kw, tag)
-    for kw in LEVEL for tag in ("other", "level")]
+# tagged "level" and seed 3 tagged "other" get S = 0, where the check reads the band off
+# OP's swing for the integrator and the lag alike (ModelCheckConfig.structure_blind_bands).
+DIAGNOSED = [(kw, tag) for kw in LEVEL for tag in ("other", "level")]
 
 
 @pytest.mark.parametrize("kw,tag", DIAGNOSED)
