@@ -1177,7 +1177,10 @@ def _integrating_structure(base: _Fitted, data: _Data,
     specs = [replace(base.spec, S=float(b), kid=k) for k in cfg.structure_kernels for b in bands]
 
     def best(integrating: bool) -> _Fitted:
-        fits = (_fit(replace(sp, integrating=integrating), data, search="full", held=False) for sp in specs)
+        # the lag's valve is chosen on the baseline's linear part (its pole and
+        # delay move little with the valve), the integrator's over its delays
+        search = "full" if integrating else "fixed"
+        fits = (_fit(replace(sp, integrating=integrating), data, search=search, held=False) for sp in specs)
         return _fit(min(fits, key=lambda f: f.rss_fit).spec, data, search="full")
 
     integ, lag = best(True), best(False)
