@@ -920,7 +920,9 @@ def _ext_slip_jump(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitt
     # is nearer Kano's without the jump than its own
     bases = [cur.spec] + ([replace(cur.spec, kid=KERNEL_CHOUDHURY, S=ctx.S0)]
                           if cur.spec.kid != KERNEL_CHOUDHURY and ctx.S0 > 0 else [])
-    best = min((_fit(replace(b, J=float(b.S * r)), data, search="full", held=False)
+    # (an integrator has no pole to be biased: its delay is refitted nearby)
+    search = "local" if cur.spec.integrating else "full"
+    best = min((_fit(replace(b, J=float(b.S * r)), data, search=search, held=False)
                 for b in bases for r in np.linspace(*cfg.slip_j_grid)), key=lambda f: f.rss_fit)
     S = best.spec.S
     fine = best.spec.J + step * S * np.linspace(-w_fine, w_fine, n_fine)
