@@ -87,6 +87,7 @@ from engine.linear_fit import (
 from engine.series import dominant_period, fill_gaps, peak_frequency, welch_spectra
 from engine.split import Split, make_split
 from engine.types import Loop
+from engine.valves import KERNEL_CHOUDHURY, KERNEL_KANO, KERNEL_TLBT
 
 __all__ = ["CAUSES", "UNEXPLAINED_NRMSE", "Finding", "ModelCheck", "ModelCheckConfig", "ModelStep", "check_model",
            "unexplained_note"]
@@ -216,10 +217,6 @@ class ModelCheckConfig:
         The slip-jump evidence averages the residual over a window from the
         dead time on, an eighth of the period long (8.0), at least 3 samples,
         after each of at least 3 slips (1b8bd94).
-    search_rounds, settled_log_pole : int, float
-        J (and the linear part) are searched in at most 2 rounds; a round
-        whose refit moved the pole by less than 0.1 in log and kept the delay
-        ends the search (the J grid would not move either) (8d096f8).
     slip_j_fine : (float, float, int)
         The fine J grid around the coarse best: ``J + step * S *
         numpy.linspace(-w, w, n)`` with (step, w, n) = (0.1, 0.8, 9): 8 % of S
@@ -282,6 +279,17 @@ class ModelCheckConfig:
         as the expected reading of a model that errs by sigma, sigma on this
         grid in lattice steps ((0 .. 0.75): 0 the plain rounding; past a step
         the staircase is smoothed away), chosen on the fit part.
+    structure_kernels, structure_bands, structure_blind_bands : tuple
+        The integrating structure (:func:`_integrating_structure`) gives the
+        integrator and the lag the valve of the lowest fit-part RSS among these
+        friction models (engine.valves' Choudhury and Kano kernels) and bands:
+        the prior times (0.8, 1.0, 1.2), or, with no prior band (S = 0), a
+        linear valve and (0.25, 0.5) times OP's 5-95 percentile swing on the
+        fit part (development, class h offsets 11000-13000, the loops diagnose
+        checks: integrating named 7 -> 25 of 50, controls with a finding 4 -> 3
+        of 52;
+        tests/engine/test_model_check_integrating.py's two diagnosed level
+        loops given S = 0 are named).
     evidenced_min_gain : float
         Smallest validation gain of a quantization (coarse lattice) or
         compression finding that the archive detector shows
@@ -329,8 +337,6 @@ class ModelCheckConfig:
     min_slips: int = 3
     slip_window_divisor: float = 8.0
     slip_window_min: int = 3
-    search_rounds: int = 2
-    settled_log_pole: float = 0.1
     slip_j_fine: tuple[float, float, int] = (0.1, 0.8, 9)
     drift_grid: tuple[float, int] = (1.2, 9)
     drift_fine: tuple[float, int] = (0.15, 5)
@@ -355,6 +361,9 @@ class ModelCheckConfig:
     min_dm_z: float = 2.0
     band_factors: tuple[float, ...] = (0.5, 0.7, 0.85, 0.93, 1.07, 1.15, 1.4, 2.0)
     band_fine: tuple[float, int] = (0.02, 2)
+    structure_kernels: tuple[int, ...] = (KERNEL_CHOUDHURY, KERNEL_KANO)
+    structure_bands: tuple[float, ...] = (0.8, 1.0, 1.2)
+    structure_blind_bands: tuple[float, ...] = (0.25, 0.5)
     quant_sigma_grid: tuple[float, ...] = (0.0, 0.1, 0.2, 0.3, 0.5, 0.75)
     evidenced_min_gain: float = 0.05
     still_pv_rel: float = 1e-9
@@ -549,16 +558,18 @@ class _Spec:
     a: float = 0.5
     d: int = 1
     nb: int = 2
+    kid: int = KERNEL_CHOUDHURY          # friction model (engine.valves kernel id)
 
 
 @dataclass(frozen=True)
 class _Context:
-    """What every extension reads: the period, the settings, OP's span factor, the archive."""
+    """What every extension reads: the period, the settings, OP's span factor, the archive, the prior band."""
 
     per: float
     cfg: ModelCheckConfig
     g: float
     archive: ArchiveFlags
+    S0: float = 0.0          # the prior band (span units)
 
 
 @dataclass(frozen=True)
@@ -606,7 +617,7 @@ class _Data:
         # normal equations from every stride-th row where the period forbids
         # decimating further: the simulation still runs at every sample
         self.stride = max(1, int(np.ceil(n_fit / cfg.max_fit_rows)))
-        self.valves: dict[tuple[float, float, float], tuple[np.ndarray, int]] = {}
+        self.valves: dict[tuple[float, float, float, int], tuple[np.ndarray, int]] = {}
         self.loads: dict[float, np.ndarray] = {}
         self.no_loads = np.zeros((0, self.n))
         self.pv_archived: np.ndarray | None = None
@@ -614,7 +625,7 @@ class _Data:
         # OP at the loop's own sampling (the integrator's valve, _valve_full_rate)
         self.op_full = op
         self.q = 1
-        self.valves_full: dict[tuple[float, float, float], tuple[np.ndarray, int]] = {}
+        self.valves_full: dict[tuple[float, float, float, int], tuple[np.ndarray, int]] = {}
 
     def set_archive(self, kind: str, cfg: ArchiveConfig) -> None:
         """Mark the stored points of a compressed PV (NaN elsewhere) for fitting.
@@ -680,10 +691,10 @@ def _valve_and_burn_in(spec: _Spec, data: _Data) -> tuple[np.ndarray, int]:
     """
     if spec.integrating and data.q > 1:
         return _valve_full_rate(spec, data)
-    key = (spec.S, spec.J, spec.dS)
+    key = (spec.S, spec.J, spec.dS, spec.kid)
     if key in data.valves:
         return data.valves[key]
-    data.valves[key] = valve_burn_in(data.op, spec.S, spec.J, spec.dS, cap=data.n_fit // 2)
+    data.valves[key] = valve_burn_in(data.op, spec.S, spec.J, spec.dS, cap=data.n_fit // 2, kid=spec.kid)
     return data.valves[key]
 
 
@@ -698,11 +709,11 @@ def _valve_full_rate(spec: _Spec, data: _Data) -> tuple[np.ndarray, int]:
     integrator's validation NRMSE 0.89, 0.61, 1.06 with the valve run on every
     second OP sample, 0.08, 0.04, 0.08 with this. Cached per (S, J, dS).
     """
-    key = (spec.S, spec.J, spec.dS)
+    key = (spec.S, spec.J, spec.dS, spec.kid)
     if key in data.valves_full:
         return data.valves_full[key]
     q, n = data.q, data.n
-    v, lo = valve_burn_in(data.op_full, spec.S, spec.J, spec.dS, cap=(data.n_fit * q) // 2)
+    v, lo = valve_burn_in(data.op_full, spec.S, spec.J, spec.dS, cap=(data.n_fit * q) // 2, kid=spec.kid)
     v = np.r_[v, np.full(n * q - v.size, v[-1])] if v.size < n * q else v[: n * q]
     data.valves_full[key] = (np.ascontiguousarray(v.reshape(n, q).mean(axis=1)), -(-lo // q))
     return data.valves_full[key]
@@ -823,10 +834,14 @@ def _fmt(x: float) -> str:
     return f"{x:.3g}"
 
 
+#: The friction models' names in the model descriptions.
+_VALVE_NAMES = {KERNEL_CHOUDHURY: "Choudhury", KERNEL_KANO: "Kano", KERNEL_TLBT: "He"}
+
+
 def _describe(spec: _Spec, lin: LinearFit, ts: float, g: float) -> str:
     S = spec.S / g
     J = spec.J / g
-    parts = [f"Choudhury valve S={_fmt(S)}, J={_fmt(J)}"]
+    parts = [f"{_VALVE_NAMES[spec.kid]} valve S={_fmt(S)}, J={_fmt(J)}"]
     if spec.dS:
         parts[0] += f" (S drifting {_fmt((spec.S - spec.dS / 2) / g)} -> {_fmt((spec.S + spec.dS / 2) / g)})"
     if spec.beta:
@@ -893,24 +908,26 @@ def _ext_slip_jump(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitt
               f"residual std in the slip direction")
     else:
         ev = "the J=0 valve barely moves while the loop oscillates"
-    # J and the linear part trade off (a larger jump with a smaller gain): two
-    # rounds of a J grid with the linear part fixed, each refitted in full
-    base = cur.spec
-    out = None
+    # J and the linear part trade off (a larger jump with a smaller gain, a
+    # slower lag): the J = 0 baseline's lag is biased by the jump it misses, so
+    # every J of the coarse grid is fitted with the whole linear grid, then J is
+    # refined with the best one's linear part fixed (development, class h seed
+    # 8013110, the model's own valve with J = 0.9 S: pole 0.85 at J = 0, 0.96 at
+    # the truth; with the J = 0 pole no J of the grid fits better than J = 0)
     step, w_fine, n_fine = cfg.slip_j_fine
-    for _ in range(cfg.search_rounds):
-        grid = S * np.linspace(*cfg.slip_j_grid)
-        cands = [replace(base, J=float(j)) for j in grid]
-        best = _best(cands[0], cands[1:], data)
-        fine = best.spec.J + step * S * np.linspace(-w_fine, w_fine, n_fine)
-        best = _best_of([replace(base, J=float(j)) for j in fine if j > 0], data) or best
-        full = _fit(best.spec, data, search="full")
-        if out is None or full.rss_fit < out.rss_fit:
-            out = full
-        if full.spec.d == base.d and abs(np.log(full.spec.a / base.a)) < cfg.settled_log_pole:
-            break  # the linear part did not move: the J grid would not either
-        base = replace(cur.spec, a=full.spec.a, d=full.spec.d)
-    assert out is not None  # the loop ran at least once
+    # a valve read as Kano's at J = 0 (the integrating structure's choice) is
+    # also tried as Choudhury's at the prior band: a Choudhury valve that jumps
+    # is nearer Kano's without the jump than its own
+    bases = [cur.spec] + ([replace(cur.spec, kid=KERNEL_CHOUDHURY, S=ctx.S0)]
+                          if cur.spec.kid != KERNEL_CHOUDHURY and ctx.S0 > 0 else [])
+    # (an integrator has no pole to be biased: its delay is refitted nearby)
+    search = "local" if cur.spec.integrating else "full"
+    best = min((_fit(replace(b, J=float(b.S * r)), data, search=search, held=False)
+                for b in bases for r in np.linspace(*cfg.slip_j_grid)), key=lambda f: f.rss_fit)
+    S = best.spec.S
+    fine = best.spec.J + step * S * np.linspace(-w_fine, w_fine, n_fine)
+    best = _best_of([best.spec] + [replace(best.spec, J=float(j)) for j in fine if j > 0], data) or best
+    out = _fit(best.spec, data, search="full")
     # the band is a prior (an ellipse or cluster estimate) and with J > 0 the
     # fit is very sensitive to it (a band a few per cent too wide freezes the
     # valve on cycles that barely pass it): try it either side at the chosen J
@@ -1001,18 +1018,21 @@ def _ext_disturbance(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fi
     return ev, _fit(best.spec, data, search="wide")
 
 
-def _ext_integrating(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] | None:
-    if cur.spec.integrating:
-        return None
+def _integrating_evidence(cur: _Fitted, data: _Data, ctx: _Context) -> str:
+    """The integrator's evidence: the residual's correlation with the running integral of the valve."""
     r = (data.pv - cur.sim)[: data.n_fit]
     v = cur.v[: data.n_fit]
     iv = np.cumsum(v - np.mean(v))
     ok = np.isfinite(r)
     c = float(np.corrcoef(r[ok], iv[ok])[0, 1]) if ok.sum() > ctx.cfg.min_corr_samples and np.std(iv) > 0 else 0.0
-    ev = (f"the residual follows the running integral of the valve position (r = {_fmt(abs(c))}): "
-          "PV keeps moving while the valve rests off its mean")
-    f = _fit(replace(cur.spec, integrating=True), data, search="full")
-    return ev, f
+    return (f"the residual follows the running integral of the valve position (r = {_fmt(abs(c))}): "
+            "PV keeps moving while the valve rests off its mean")
+
+
+def _ext_integrating(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] | None:
+    if cur.spec.integrating:
+        return None
+    return _integrating_evidence(cur, data, ctx), _fit(replace(cur.spec, integrating=True), data, search="full")
 
 
 def _ext_nonlinearity(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] | None:
@@ -1091,7 +1111,9 @@ def _extension_sentence(cause: str, spec: _Spec, before: float, after: float, ts
     what = {
         "slip_jump": lambda: f"freed the slip jump: J = {_fmt(spec.J / g)} (S = {_fmt(spec.S / g)})",
         "external_disturbance": lambda: f"added a sinusoidal load of period {_fmt(ts / (spec.f_dist or nan))} s",
-        "integrating_process": lambda: "replaced the first-order lag by an integrator with dead time",
+        "integrating_process": lambda: ("replaced the first-order lag by an integrator with dead time"
+                                        + (f" ({_VALVE_NAMES[spec.kid]} valve, S = {_fmt(spec.S / g)})"
+                                           if spec.kid != KERNEL_CHOUDHURY else "")),
         "valve_nonlinearity": lambda: (
             f"added an installed characteristic ({'equal-percentage' if spec.beta > 0 else 'quick-opening'}"
             f"-like, beta = {_fmt(spec.beta)}: gain x{_fmt(np.exp(abs(spec.beta)) if spec.beta else 1.0)} "
@@ -1129,22 +1151,46 @@ def _integrating_structure(base: _Fitted, data: _Data,
     between equals, made before any extension competes with it (a slow lag,
     tau of several cycles, and an integrator fit a few cycles almost alike;
     another cause's extension on the lag would win the first round and leave
-    the integrator a model it no longer improves). The gate is the search's
-    own ``min_gain`` (0.10): at 0.05 ISDB PAP7, an external disturbance by the
-    database's description, was called integrating (validation gain 0.08, test
-    -1.00); every integrator kept on 40 development loops (bench/dev_family.py's
-    class h, seeds 300000-300181: 20 integrating, 20 controls) gained >= 0.14.
+    the integrator a model it no longer improves).
+
+    Both structures get the same valve: the friction model (``structure_kernels``:
+    Choudhury's and Kano's) and the band (the prior times ``structure_bands``)
+    of the lowest fit-part RSS for each. An integrator keeps every valve error
+    as a lasting offset, so it predicts only with the valve model that fits
+    (development, class h seed 8013003, a He valve on a level loop: validation
+    NRMSE of the integrator 0.97 on Choudhury's valve, 0.10 on Kano's or the
+    true valve position; the lag 0.32 and 0.14). The
+    gate is the search's own ``min_gain`` (0.10) over the better of the
+    baseline and the lag with that valve: at 0.05 ISDB PAP7, an external
+    disturbance by the database's description, was called integrating
+    (validation gain 0.08, test -1.00).
 
     Returns ``[(cause, evidence, fitted)]``, empty where the self-regulating
     baseline explains the validation part about as well.
     """
-    out = _ext_integrating(base, data, ctx)
-    if out is None:
+    cfg = ctx.cfg
+    S = base.spec.S
+    if S > 0:
+        bands = [S * f for f in cfg.structure_bands]
+    else:
+        # no prior band: a linear valve, and bands read off OP's swing
+        lo, hi = np.nanpercentile(data.op[: data.n_fit], list(cfg.operating_percentiles))
+        bands = [0.0] + [float(hi - lo) * f for f in cfg.structure_blind_bands]
+    specs = [replace(base.spec, S=float(b), kid=k) for k in cfg.structure_kernels for b in bands]
+
+    def best(integrating: bool) -> _Fitted:
+        # the lag's valve is chosen on the baseline's linear part (its pole and
+        # delay move little with the valve), the integrator's over its delays
+        search = "full" if integrating else "fixed"
+        fits = (_fit(replace(sp, integrating=integrating), data, search=search, held=False) for sp in specs)
+        return _fit(min(fits, key=lambda f: f.rss_fit).spec, data, search="full")
+
+    integ, lag = best(True), best(False)
+    b = min(base.nrmse_val, lag.nrmse_val)
+    a = integ.nrmse_val
+    if not (np.isfinite(a) and np.isfinite(b)) or b <= 0 or 1 - a / b < cfg.min_gain:
         return []
-    b, a = base.nrmse_val, out[1].nrmse_val
-    if not (np.isfinite(a) and np.isfinite(b)) or b <= 0 or 1 - a / b < ctx.cfg.min_gain:
-        return []
-    return [("integrating_process", *out)]
+    return [("integrating_process", _integrating_evidence(base, data, ctx), integ)]
 
 
 def _n_eff(r: np.ndarray, cfg: ModelCheckConfig) -> float:
@@ -1399,7 +1445,7 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None,
     poles = tau_grid(tau_max, LINEAR_FIT.n_poles)
     data = _Data(op, pv, ts, sq, delays, poles, cfg)
     data.op_full, data.q = np.ascontiguousarray(op_full), q
-    ctx = _Context(per=per, cfg=cfg, g=g, archive=detect_archive(split.fit_of(pv_full)))
+    ctx = _Context(per=per, cfg=cfg, g=g, archive=detect_archive(split.fit_of(pv_full)), S0=float(S) * g)
     if ctx.archive.compressed:
         data.set_archive(ctx.archive.kind, ArchiveConfig())
 
