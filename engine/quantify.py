@@ -346,11 +346,29 @@ def strip_clusters(
     scale = np.array([max(np.ptp(x), 1e-300), max(np.ptp(y), 1e-300)])
     Ps = P / scale
     c = np.array([[P[:, 0].min(), ym], [P[:, 0].max(), ym]]) / scale
+    # per-axis contiguous columns and preallocated buffers: the same arithmetic as
+    # norm(Ps[:, None] - c[None], axis=2) and inv / inv.sum(axis=1), bit for bit, without
+    # the (n, 2, 2) temporaries and their strided reductions (a day's strip: about 3x faster)
+    xs, ys = np.ascontiguousarray(Ps[:, 0]), np.ascontiguousarray(Ps[:, 1])
+    expo = -2.0 / (m - 1.0)
+    inv = np.empty((2, xs.size))
+    tmp = np.empty(xs.size)
+    um = np.empty((xs.size, 2))
     for _ in range(max_iter):
-        d = np.linalg.norm(Ps[:, None, :] - c[None, :, :], axis=2) + 1e-12
-        inv = d ** (-2.0 / (m - 1.0))
-        u = inv / inv.sum(axis=1, keepdims=True)
-        um = u**m
+        for k in range(2):
+            dk = inv[k]
+            np.subtract(xs, c[k, 0], out=dk)
+            np.multiply(dk, dk, out=dk)
+            np.subtract(ys, c[k, 1], out=tmp)
+            np.multiply(tmp, tmp, out=tmp)
+            np.add(dk, tmp, out=dk)
+            np.sqrt(dk, out=dk)
+            np.add(dk, 1e-12, out=dk)
+            np.power(dk, expo, out=dk)
+        np.add(inv[0], inv[1], out=tmp)
+        for k in range(2):
+            np.divide(inv[k], tmp, out=inv[k])
+            np.power(inv[k], m, out=um[:, k])
         cn = (um.T @ Ps) / um.sum(axis=0)[:, None]
         if np.max(np.abs(cn - c)) < 1e-10:
             c = cn
