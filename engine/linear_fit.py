@@ -49,6 +49,7 @@ __all__ = [
     "LinearFitConfig",
     "batch_gain_rss",
     "decimation_factor",
+    "fit_and_simulate",
     "fit_linear",
     "fit_process",
     "lowpass_bank",
@@ -453,6 +454,40 @@ def fit_linear(V: np.ndarray, y: np.ndarray, lo: int, hi: int, *,
     and delay the simulated PV is linear in them, so the fit is an exact
     output-error (simulation) fit, not an equation-error one.
     """
+    return _fit_linear(V, y, lo, hi, Z=Z, delays=delays, poles=poles, nb=nb, integrating=integrating,
+                       refine=refine, stride=stride, opp=opp, config=config)[0]
+
+
+def fit_and_simulate(V: np.ndarray, y: np.ndarray, lo: int, hi: int, *,
+                     Z: np.ndarray | None = None, delays: np.ndarray, poles: np.ndarray,
+                     nb: int = 1, integrating: bool = False, refine: bool = True,
+                     stride: int = 1, opp: float = NO_OPPOSITE_TAPS,
+                     config: LinearFitConfig = LINEAR_FIT) -> tuple[LinearFit, np.ndarray]:
+    """:func:`fit_linear` then :func:`simulate_linear` on the same V and Z, in one pass.
+
+    The fit has already filtered V with the pole it chose (the lag F_a, or the
+    running sum of an integrating fit): the simulation reuses that filtered V
+    instead of running the recursion again (the same numbers: the filter is the
+    same kernel on the same input). A model check's candidate fit is one
+    filter less (about a third of a day-long candidate's cost).
+    """
+    fit, F, Zf = _fit_linear(V, y, lo, hi, Z=Z, delays=delays, poles=poles, nb=nb, integrating=integrating,
+                             refine=refine, stride=stride, opp=opp, config=config)
+    return fit, _design_apply(np.ascontiguousarray(F), np.ascontiguousarray(Zf), fit.coef, fit.d, fit.nb)
+
+
+def _filtered(F: np.ndarray, poles: np.ndarray, best: LinearFit | None) -> np.ndarray:
+    """The rows of the filter bank ``F`` (p, k, n) for the grid pole ``best.a`` (k, n)."""
+    if best is None:  # no delay to try: the fit itself is None, as before
+        return F[0]
+    return F[int(np.flatnonzero(poles == best.a)[0])]
+
+
+def _fit_linear(V: np.ndarray, y: np.ndarray, lo: int, hi: int, *,
+                Z: np.ndarray | None, delays: np.ndarray, poles: np.ndarray,
+                nb: int, integrating: bool, refine: bool, stride: int, opp: float,
+                config: LinearFitConfig) -> tuple[LinearFit, np.ndarray, np.ndarray]:
+    """:func:`fit_linear` with V filtered at the chosen pole (k, n) and the Z it was fitted with."""
     V = np.atleast_2d(V)
     n = V.shape[1]
     if Z is None:
@@ -462,7 +497,7 @@ def fit_linear(V: np.ndarray, y: np.ndarray, lo: int, hi: int, *,
         Zi = np.vstack([Z, ramp[None, :]])
         F = _running_sum(V, lo)[None]
         fit = _best_over(F, np.array([1.0]), Zi, y, lo, hi, delays, nb, True, stride, opp)
-        return LinearFit(fit.a, fit.d, fit.nb, fit.coef, fit.rss, fit.n_used, True, lo)
+        return LinearFit(fit.a, fit.d, fit.nb, fit.coef, fit.rss, fit.n_used, True, lo), F[0], Zi
     c = config
     F = lowpass_bank(np.ascontiguousarray(V), poles)
     if delays.size > c.coarse_above:
@@ -478,14 +513,14 @@ def fit_linear(V: np.ndarray, y: np.ndarray, lo: int, hi: int, *,
     else:
         best = _best_over(F, poles, Z, y, lo, hi, delays, nb, False, stride, opp)
     if not refine or poles.size < 2:
-        return best
+        return best, _filtered(F, poles, best), Z
     # Brent on log-tau between the grid neighbours of the best pole
     ia = int(np.argmin(np.abs(poles - best.a)))
     ltau = -1.0 / np.log(np.clip(poles, 1e-12, 1 - 1e-12))
     lo_t = np.log(ltau[max(ia - c.near_poles, 0)])
     hi_t = np.log(ltau[min(ia + c.near_poles, poles.size - 1)])
     if hi_t - lo_t < 1e-6:
-        return best
+        return best, _filtered(F, poles, best), Z
 
     def cost(lt: float) -> float:
         a = np.exp(-1.0 / np.exp(lt))
@@ -499,8 +534,8 @@ def fit_linear(V: np.ndarray, y: np.ndarray, lo: int, hi: int, *,
         a = float(np.exp(-1.0 / np.exp(res.x)))
         Fa = lowpass_bank(np.ascontiguousarray(V), np.array([a]))
         coef, rss, m = _solve(Fa[0], Z, y, best.d, nb, lo, hi, stride, opp)
-        return LinearFit(a, best.d, nb, coef, rss, m, False)
-    return best
+        return LinearFit(a, best.d, nb, coef, rss, m, False), Fa[0], Z
+    return best, _filtered(F, poles, best), Z
 
 
 @numba.njit(cache=True)

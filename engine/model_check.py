@@ -78,10 +78,9 @@ from engine.linear_fit import (
     LINEAR_FIT,
     LinearFit,
     decimation_factor,
-    fit_linear,
+    fit_and_simulate,
     fit_process,
     search_grids,
-    simulate_linear,
     tau_grid,
 )
 from engine.series import dominant_period, fill_gaps, peak_frequency, welch_spectra
@@ -734,11 +733,11 @@ def _fit(spec: _Spec, data: _Data, *, search: str = "local", held: bool = True) 
     cfg = data.cfg
     if spec.integrating:
         delays = data.delays if search == "full" else data.delays[np.abs(data.delays - spec.d) <= cfg.integrating_delays]
-        lin = fit_linear(V, y_fit, lo, data.n_fit, Z=Z, delays=delays, poles=data.poles,
-                         integrating=True, nb=spec.nb, stride=data.stride)
+        lin, sim = fit_and_simulate(V, y_fit, lo, data.n_fit, Z=Z, delays=delays, poles=data.poles,
+                                    integrating=True, nb=spec.nb, stride=data.stride)
     elif search == "fixed":
-        lin = fit_linear(V, y_fit, lo, data.n_fit, Z=Z, delays=np.array([spec.d]), poles=np.array([spec.a]),
-                         refine=False, nb=spec.nb, stride=data.stride)
+        lin, sim = fit_and_simulate(V, y_fit, lo, data.n_fit, Z=Z, delays=np.array([spec.d]), poles=np.array([spec.a]),
+                                    refine=False, nb=spec.nb, stride=data.stride)
     else:
         if search == "full":
             delays, poles = data.delays, data.poles
@@ -748,9 +747,8 @@ def _fit(spec: _Spec, data: _Data, *, search: str = "local", held: bool = True) 
         else:
             delays = data.delays[np.abs(data.delays - spec.d) <= cfg.local_delays]
             poles = np.clip(spec.a ** np.array(cfg.local_pole_powers), 0.0, cfg.max_pole)
-        lin = fit_linear(V, y_fit, lo, data.n_fit, Z=Z, delays=delays, poles=poles,
-                         refine=(search in ("full", "wide")), nb=spec.nb, stride=data.stride)
-    sim = simulate_linear(lin, V, Z)
+        lin, sim = fit_and_simulate(V, y_fit, lo, data.n_fit, Z=Z, delays=delays, poles=poles,
+                                    refine=(search in ("full", "wide")), nb=spec.nb, stride=data.stride)
     sim = _output_map(spec, sim, pts)
     r = (data.pv[: data.n_fit] - sim[: data.n_fit])[lo:]
     rss_fit = float(np.nansum(r * r)) * data.n_fit / max(data.n_fit - lo, 1)

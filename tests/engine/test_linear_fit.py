@@ -12,6 +12,7 @@ from engine.linear_fit import (
     LinearFit,
     batch_gain_rss,
     decimation_factor,
+    fit_and_simulate,
     fit_linear,
     fit_process,
     lowpass_bank,
@@ -116,3 +117,26 @@ def test_simulate_process_starts_at_steady_state():
     assert np.allclose(y, 20.0)
     with pytest.raises(InputError, match="1-D"):
         simulate_process(p, np.zeros((2, 2)))
+
+
+@pytest.mark.parametrize(("integrating", "refine", "n_poles", "with_load"),
+                         [(False, False, 1, False), (False, True, 6, True), (False, False, 6, False),
+                          (True, False, 1, True)])
+def test_fit_and_simulate_is_fit_then_simulate_bit_for_bit(integrating, refine, n_poles, with_load):
+    """The one-pass fit and simulation reuses the fit's filtered V: the same numbers as the two calls."""
+    rng = np.random.default_rng(7)
+    n = 3000
+    u = np.clip(50 + np.cumsum(rng.normal(0, 0.5, n)), 0, 100)
+    V = np.vstack([u, np.roll(u, 3)])[: 1 if n_poles == 1 else 2]
+    y = _fopdt_response(u, 1.5, 0.93, 4, 2.0) + rng.normal(0, 0.05, n)
+    if integrating:
+        y = np.cumsum(u - u.mean()) * 1e-3 + rng.normal(0, 0.05, n)
+    Z = np.vstack([np.sin(0.01 * np.arange(n)), np.cos(0.01 * np.arange(n))]) if with_load else None
+    poles = np.array([0.93]) if n_poles == 1 else np.array([0.8, 0.86, 0.9, 0.93, 0.96, 0.98])
+    kw = dict(Z=Z, delays=np.arange(1, 9), poles=poles, integrating=integrating, refine=refine, stride=2)
+    lin = fit_linear(V, y, 40, 2100, **kw)
+    got, sim = fit_and_simulate(V, y, 40, 2100, **kw)
+    assert (got.a, got.d, got.nb, got.rss, got.n_used, got.integrating, got.start) == \
+        (lin.a, lin.d, lin.nb, lin.rss, lin.n_used, lin.integrating, lin.start)
+    assert got.coef.tobytes() == lin.coef.tobytes()
+    assert sim.tobytes() == simulate_linear(lin, V, Z).tobytes()
