@@ -139,6 +139,38 @@ def lowpass_bank(X, a):
     p = a.shape[0]
     k, n = X.shape
     out = np.empty((p, k, n))
+    if k < 4 and p >= 4:
+        # fewer candidates than four (a single valve path on a pole grid): four poles
+        # side by side instead, for the same reason (the same arithmetic per filter)
+        for i in range(k):
+            x0 = X[i]
+            ia = 0
+            while ia + 4 <= p:
+                a0, a1, a2, a3 = a[ia], a[ia + 1], a[ia + 2], a[ia + 3]
+                b0, b1, b2, b3 = 1.0 - a0, 1.0 - a1, 1.0 - a2, 1.0 - a3
+                o0, o1, o2, o3 = out[ia, i], out[ia + 1, i], out[ia + 2, i], out[ia + 3, i]
+                y0 = y1 = y2 = y3 = x0[0]
+                for t in range(n):
+                    xt = x0[t]
+                    y0 = a0 * y0 + b0 * xt
+                    y1 = a1 * y1 + b1 * xt
+                    y2 = a2 * y2 + b2 * xt
+                    y3 = a3 * y3 + b3 * xt
+                    o0[t] = y0
+                    o1[t] = y1
+                    o2[t] = y2
+                    o3[t] = y3
+                ia += 4
+            while ia < p:
+                aa = a[ia]
+                b = 1.0 - aa
+                o0 = out[ia, i]
+                y = x0[0]
+                for t in range(n):
+                    y = aa * y + b * x0[t]
+                    o0[t] = y
+                ia += 1
+        return out
     for ia in range(p):
         aa = a[ia]
         b = 1.0 - aa
