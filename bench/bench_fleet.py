@@ -12,6 +12,14 @@ Targets: <= 0.3 s per loop-day (1000 loop-days in under 5 minutes on 2 cores),
 
     .venv/bin/python bench/bench_fleet.py [--loops 60] [--batch 10] [--samples 86400]
     .venv/bin/python bench/bench_fleet.py --scheduler tcp://127.0.0.1:8786   # a Dask cluster
+    .venv/bin/python bench/bench_fleet.py --in-process 12   # the worker's own path, no server
+
+``--in-process K`` runs, in this one process and on the first K of the same files, what a
+worker does with each (app.jobs.parse_file, the stored loop read back, app.jobs.analyse_loop)
+and prints its CPU seconds per loop-day by step: read (app.ingest.read_loops), store (the
+Parquet part), load, engine (engine.diagnose.diagnose), report (app.report with plots), encode
+(the JSON text). Thread CPU, so the machine's other work moves it little; run it beside the
+unchanged tree in the same minutes.
 
 The load average is printed before and after (the machine is shared). Wall seconds
 move with the load; CPU seconds much less: per run the CPU seconds per loop-day of
@@ -25,6 +33,7 @@ what that CPU would allow on otherwise idle cores.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import pathlib
 import secrets
@@ -193,6 +202,48 @@ def print_figures(label: str, out: dict, n_loops: int, samples: int, floor_s: fl
     return per_day
 
 
+def in_process(files: list[pathlib.Path]) -> dict[str, float]:
+    """A worker's CPU seconds by step on ``files`` in this process (see the module docstring)."""
+    from app import jobs
+    from app.ingest import read_loops
+    from app.report import report_from_diagnosis
+    from app.store import LoopFiles, LoopRecord
+    from engine.diagnose import diagnose
+
+    jobs._warm_worker()
+    data = pathlib.Path(tempfile.mkdtemp(prefix="ls-fleet-data-"))
+    # a worker imports pyarrow's Parquet writer and reader once: not in the first file's steps
+    lp0 = read_loops(str(files[0])).loops[0]
+    LoopFiles(data).write_part("warm", "v0", "part-000000", lp0)
+    cpu: dict[str, float] = {}
+
+    def step(name: str, fn, *a, **k):
+        t = time.thread_time()
+        try:
+            return fn(*a, **k)
+        finally:
+            cpu[name] = cpu.get(name, 0.0) + time.thread_time() - t
+
+    try:
+        for j, p in enumerate(files):
+            lp = step("read", read_loops, str(p)).loops[0]
+            files_ = LoopFiles(data)
+            key = f"fleet{j:04d}"
+            step("store", files_.write_part, key, "v1", "part-000000", lp)
+            rec = LoopRecord(name=lp.name, key=key, dataset_id=None, ts=float(lp.ts), loop_type=lp.loop_type,
+                             t0=float(lp.t0), t_end=float(lp.t0 + lp.ts * (lp.n - 1)), n=int(lp.n), version="v1",
+                             parts=1, notes=tuple(lp.notes), updated_at=0.0, ingest=lp.ingest)
+            loop = step("load", files_.loop, rec, end=rec.t_end)
+            d = step("engine", diagnose, loop)
+            report = step("report", report_from_diagnosis, d, plots=True)
+            report = step("report", jobs._clean, report)
+            report = step("encode", jobs.with_plant_time, report, rec.t0, rec.t_end)
+            step("encode", json.dumps, report, allow_nan=False, separators=(",", ":"))
+    finally:
+        shutil.rmtree(data, ignore_errors=True)
+    return cpu
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--loops", type=int, default=60)
@@ -202,10 +253,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--processes", type=int, nargs="*", default=[2, 0],
                     help="LOOPSCOPE_WORKER_PROCESSES per run (0 = the in-process threaded worker), side by side")
     ap.add_argument("--timeout", type=float, default=1800)
+    ap.add_argument("--in-process", type=int, metavar="K",
+                    help="no server: a worker's CPU by step on the first K files, in this process")
     args = ap.parse_args(argv)
     work = pathlib.Path(tempfile.mkdtemp(prefix="ls-fleet-"))
     try:
-        files = write_loops(work / "in", args.loops, args.samples)
+        files = write_loops(work / "in", args.in_process or args.loops, args.samples)
+        if args.in_process:
+            cpu = in_process(files)
+            days = len(files) * args.samples / 86400.0
+            print(f"[{load()}] a worker's path in one process, {len(files)} files of {args.samples} samples: CPU s "
+                  f"per loop-day " + ", ".join(f"{k} {v / days:.3f}" for k, v in cpu.items())
+                  + f"; total {sum(cpu.values()) / days:.3f}", flush=True)
+            return 0
         print(f"[{load()}] {os.cpu_count()} cores", flush=True)
         floor_s = floor_seconds(files)
         ok = True
