@@ -108,11 +108,19 @@ PARSE_PRIORITY = 10
 #: port nobody opens); the blocked-event-loop watchdog every 1 s, not 20 ms (it still warns past 3 s);
 #: the dashboard's resource plots every 5 s, not 0.5 s; the nannies' memory-limit check every
 #: 0.5 s, not 0.1 s (an analysis is bounded by LOOPSCOPE_MAX_ANALYSIS_SAMPLES, a worker grows slowly).
+#: And the worker processes start without distributed's MALLOC_TRIM_THRESHOLD_=65536 (a user's own
+#: setting in the server's environment still reaches them): setting glibc's trim threshold turns off
+#: its adaptive mmap threshold, so every array over 128 KB (a day's series is 691 KB) is mapped
+#: afresh and its pages faulted in and zeroed on every allocation. Measured (bench_fleet
+#: --in-process, 6 day loops, loaded 2-core machine, side by side): engine CPU per loop-day 0.70 s
+#: with it, 0.48 s without; the service's workers had spent 0.78-0.82 s where the same analyses
+#: cost 0.42-0.50 s in one process.
 OWN_CLUSTER_CONFIG = {
     "distributed.worker.profile.enabled": False,
     "distributed.admin.tick.interval": "1s",
     "distributed.admin.system-monitor.interval": "5s",
     "distributed.worker.memory.monitor-interval": "500ms",
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
 }
 
 
