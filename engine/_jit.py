@@ -65,6 +65,8 @@ _light_cache_loads()
 
 #: Allocations from this size on are mapped on their own (glibc's M_MMAP_THRESHOLD).
 LARGE_ALLOCATION = 4 << 20
+#: Free memory kept at the heap's top before it is returned (glibc's M_TRIM_THRESHOLD).
+HEAP_TOP_KEPT = 32 << 20
 
 
 def _return_large_frees() -> None:
@@ -78,6 +80,13 @@ def _return_large_frees() -> None:
     keeps such arrays mapped; arrays of a day's record (0.7 MB) and shorter are
     not affected. A threshold set in the environment (``MALLOC_MMAP_THRESHOLD_``)
     is left alone, and so is any other C library. Numbers are unchanged.
+
+    Fixing the threshold also fixes glibc's trim threshold at its 128 KB default
+    (it no longer follows the mmap threshold), and then a day record's arrays are
+    handed back and faulted in again on every call: the worker's engine CPU per
+    loop-day rose by a quarter to a half (bench_fleet --in-process, issue 19; the
+    same cost as distributed's MALLOC_TRIM_THRESHOLD_=65536). So the heap keeps up
+    to 32 MB at its top, the most glibc's own dynamic rule would keep.
     """
     if os.environ.get("MALLOC_MMAP_THRESHOLD_") is not None:
         return
@@ -87,6 +96,7 @@ def _return_large_frees() -> None:
         return
     mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
     mallopt(-3, LARGE_ALLOCATION)  # M_MMAP_THRESHOLD (malloc.h)
+    mallopt(-1, HEAP_TOP_KEPT)  # M_TRIM_THRESHOLD
 
 
 _return_large_frees()
