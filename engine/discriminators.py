@@ -1259,6 +1259,15 @@ def model_witness(
     elif gain >= min_gain:
         says, why = "n/a", (f"{figures}; but S is within OP's noise ({min_S_sigmas:g} sd {min_S_sigmas * noise:.3g}) "
                             f"or under {min_S:g} %: what noise alone fits, or within a good valve's specification")
+    elif gain < -max_gain_against and S >= max(min_S_sigmas * noise, min_S):
+        # The stiction model holds the linear one (S = 0 is a linear valve):
+        # settling on a real band yet predicting held-out PV worse than the
+        # linear model means its fit missed (a lag where the process
+        # integrates, a local minimum of the (S, J) search), so the comparison
+        # says nothing either way. (A fit that found no band and predicts
+        # worse only through its linear part still says "no band".)
+        says, why = "n/a", (f"{figures}: the stiction model, which holds the linear one (S = 0), settled on a "
+                            "band and predicts worse, so its fit missed: no comparison")
     elif nrmse_l <= linear_nrmse and gain <= max_gain_against:
         says, why = "no_stiction", (f"{figures}; OP and PV are one linear dynamic relation: "
                                     "the stiction valve adds nothing on held-out data")

@@ -21,6 +21,7 @@ from engine.evidence import (
     horch_evidence,
     model_slip_evidence,
     silence_saturated,
+    silence_symmetric,
     sp_step_evidence,
     stickslip_evidence,
     stickslip_mv_evidence,
@@ -212,6 +213,28 @@ def test_op_at_its_limits_silences_only_the_shape_tests():
     assert "limit for 20%" in out["area_ratio"].reason
     assert out["horch_xcorr"].says == "no_stiction"  # votes against stiction stand
     assert out["stickslip"].says == "stiction"       # not a shape test
+
+
+def test_a_half_wave_symmetric_nonlinear_cycle_silences_the_sinusoid_readings():
+    # f0 locked to 3 f0 with a zero bispectrum: the cycle has odd harmonics only
+    ev = [Evidence("bicoherence", -0.2, 0.0, "no_stiction", 0.5, "linear"),
+          Evidence("bicoherence_cubic", 0.9, 0.3, "stiction", 1.0, "locked"),
+          Evidence("area_ratio", 0.97, 1.3, "no_stiction", 1.0, "R 1"),
+          Evidence("op_curve_fit", -0.3, 0.21, "no_stiction", 1.0, "OP sine"),
+          Evidence("horch_xcorr", 0.3, 0.6, "no_stiction", 1.0, "even"),
+          Evidence("linear_relation", 0.5, 0.95, "no_stiction", 1.0, "a line")]
+    out = {r.test: r for r in silence_symmetric(ev)}
+    assert out["bicoherence"].says == "n/a" and "third harmonic" in out["bicoherence"].reason
+    # without PV's half cycles shown to be triangles/relays only the bispectrum's reading goes
+    assert all(out[t].says == "no_stiction" for t in ("area_ratio", "op_curve_fit", "horch_xcorr"))
+    tri = ev + [Evidence("curve_fit_index", 0.6, 0.21, "stiction", 1.0, "PV triangles")]
+    out = {r.test: r for r in silence_symmetric(tri)}
+    assert all(out[t].says == "n/a" for t in ("bicoherence", "area_ratio", "op_curve_fit", "horch_xcorr"))
+    assert out["linear_relation"].says == "no_stiction"  # reads the PV-OP plane, not a sinusoid
+    assert out["bicoherence_cubic"].says == "stiction" and out["curve_fit_index"].says == "stiction"
+    # no 3 f0 coupling: nothing changes
+    plain = [x for x in tri if x.test != "bicoherence_cubic"]
+    assert silence_symmetric(plain) == plain
 
 
 def test_setpoint_steps_answered_late_are_a_direct_reading():
