@@ -18,7 +18,7 @@ linear_relation_evidence -- OP and the error one in-phase linear relation: a wit
 model_witness_evidence  -- a Hammerstein model with a stiction valve against a linear one, held out
 silence_linear          -- the readings that need PV to hold while OP travels n/a there
 silence_saturated       -- shape tests' stiction votes n/a where OP sits at a limit
-silence_symmetric       -- the "sinusoid" votes n/a where the cycle is a symmetric nonlinear one
+silence_symmetric       -- the votes that claim a sinusoid n/a where the cycle's shape refutes one
 
 Each builder reads one test's result and says "stiction", "no_stiction" or
 "n/a" with its reason; :func:`engine.diagnose.decide` weighs the votes.
@@ -646,8 +646,8 @@ SINE_CLAIMS = ("bicoherence", "area_ratio", "op_curve_fit", "horch_xcorr")
 
 
 def silence_symmetric(evidence: list[Evidence]) -> list[Evidence]:
-    """The "no_stiction" votes that claim a sinusoid set to n/a where the cycle
-    is shown to be a half-wave-symmetric nonlinear one.
+    """The "no_stiction" votes that claim a sinusoid set to n/a where the data
+    show the cycle is not one.
 
     Notes
     -----
@@ -657,28 +657,36 @@ def silence_symmetric(evidence: list[Evidence]) -> list[Evidence]:
     3 f0 row finds the fundamental phase-locked to its third harmonic
     (:func:`bicoherence_cubic_evidence`; Collis et al. 1998). Behind an
     integrating or lag-dominant process a sticky valve makes exactly such a
-    cycle: PV a symmetric triangle, so the error's area ratio is 1 (Singhal &
-    Salsbury 2005's R claims a sinusoid only for a self-regulating relay
-    response), OP the integral of a triangle, rounded like a sine (He et al.
-    2007 fit PV, not OP, there), and the OP-PV cross-correlation even (Horch
-    1999: the test is for self-regulating processes). Where, besides the 3 f0
-    coupling, PV's half cycles fit a triangle or relay better than a sine
-    (``curve_fit_index`` says stiction), the cycle is that one, and those
-    tests' "no" reads a sinusoid the data refute. Measured on the development
-    family offsets 12000 and 13000 (issue 17, bench/missed_sticky.py): every
-    such loop was sticky (integrating and lag-dominant processes, He and Kano
-    valves) but one healthy loop (an on/off load, already called stiction by
-    the other tests): 48 sticky, 1 healthy.
+    symmetric cycle: PV a triangle, so the error's area ratio is 1 (Singhal &
+    Salsbury 2005's R tells a relay response from a sinusoid only on a
+    self-regulating process), the bispectrum zero, the OP-PV cross-correlation
+    even (Horch 1999: the test is for self-regulating processes). So where
+    PV's half cycles fit a triangle or relay better than a sine
+    (``curve_fit_index`` says stiction) and a second, independent reading
+    confirms the cycle is no sinusoid -- the 3 f0 coupling, or OP's own half
+    cycles, free of the process lag, fitting a triangle better than a sine
+    (``op_curve_fit``, He et al. 2007) -- those tests' "no" reads a sinusoid the
+    data refute. Measured on the development family offsets 12000 and 13000
+    (issue 17, bench/missed_sticky.py): 11 more of 515 sticky loops called
+    stiction (integrating and lag-dominant processes, He and Kano valves), no
+    healthy loop's verdict changed (the three healthy loops with both readings
+    were already decided by the other tests).
     """
     says = {x.test: x.says for x in evidence}
-    if says.get("bicoherence_cubic") != "stiction":
-        return evidence
+    cubic = says.get("bicoherence_cubic") == "stiction"
     triangle = says.get("curve_fit_index") == "stiction"
-    tests = SINE_CLAIMS if triangle else ("bicoherence",)
-    note = ("; but f0 is phase-locked to its third harmonic (a half-wave-symmetric nonlinear cycle, zero "
-            "bispectrum)" + (" and PV's half cycles are triangles or relays, as a sticky valve behind an "
-                             "integrating or lag-dominant process makes them" if triangle else "")
-            + ": this reading claims a sinusoid the data refute")
+    op_triangle = says.get("op_curve_fit") == "stiction"
+    if not (cubic or (triangle and op_triangle)):
+        return evidence
+    shown = triangle and (cubic or op_triangle)
+    tests = SINE_CLAIMS if shown else ("bicoherence",)
+    why = []
+    if cubic:
+        why.append("f0 is phase-locked to its third harmonic (a half-wave-symmetric nonlinear cycle, zero bispectrum)")
+    if shown:
+        why.append("PV's half cycles are triangles or relays" + (", and so are OP's" if op_triangle else "")
+                   + ", as a sticky valve behind an integrating or lag-dominant process makes them")
+    note = "; but " + " and ".join(why) + ": this reading claims a sinusoid the data refute"
     return [replace(x, says="n/a", reason=x.reason + note)
             if x.test in tests and x.says == "no_stiction" else x for x in evidence]
 

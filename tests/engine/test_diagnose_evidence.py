@@ -235,6 +235,17 @@ def test_a_half_wave_symmetric_nonlinear_cycle_silences_the_sinusoid_readings():
     # no 3 f0 coupling: nothing changes
     plain = [x for x in tri if x.test != "bicoherence_cubic"]
     assert silence_symmetric(plain) == plain
+    # ... unless OP's own half cycles (free of the process lag) are triangles too
+    both = [replace_says(x, "stiction") if x.test == "op_curve_fit" else x for x in plain]
+    out = {r.test: r for r in silence_symmetric(both)}
+    assert all(out[t].says == "n/a" for t in ("bicoherence", "area_ratio", "horch_xcorr")), out
+    assert "so are OP's" in out["area_ratio"].reason
+    only_op = [x for x in both if x.test != "curve_fit_index"]
+    assert silence_symmetric(only_op) == only_op  # one shape reading is not enough
+
+
+def replace_says(x: Evidence, says: str) -> Evidence:
+    return dataclasses.replace(x, says=says)
 
 
 def test_setpoint_steps_answered_late_are_a_direct_reading():
