@@ -353,7 +353,11 @@ def decide(evidence: tuple[Evidence, ...], config: DiagnoseConfig, state: LoopSt
     sticks visibly); where OP sits at a limit for ``max_saturation`` of the
     record or more, the stiction votes of :data:`engine.evidence.SHAPE_TESTS`
     are set to n/a (the clipping is a relay that shapes the cycle like a
-    sticky valve).
+    sticky valve); where the cycle's shape refutes a sinusoid (f0 locked to
+    3 f0, or PV's and OP's half cycles both triangles or relays), the votes
+    against stiction that claim one (quadratic bicoherence, area ratio,
+    Horch's even correlation, OP's sine) are set to n/a
+    (:func:`engine.evidence.silence_symmetric`).
     """
     score = _score(evidence)
     swing = bool(np.isfinite(state.swing_period) and not state.oscillating)
