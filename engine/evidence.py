@@ -665,8 +665,10 @@ def silence_symmetric(evidence: list[Evidence]) -> list[Evidence]:
     (``curve_fit_index`` says stiction) and a second, independent reading
     confirms the cycle is no sinusoid -- the 3 f0 coupling, or OP's own half
     cycles, free of the process lag, fitting a triangle better than a sine
-    (``op_curve_fit``, He et al. 2007) -- those tests' "no" reads a sinusoid the
-    data refute. Measured on the development family offsets 12000 and 13000
+    (``op_curve_fit``, He et al. 2007; not where OP follows the error as one
+    in-phase linear relation, ``linear_relation`` says no: OP is then PV's
+    scaled copy, its shape no second reading) -- those tests' "no" reads a
+    sinusoid the data refute. Measured on the development family offsets 12000 and 13000
     (issue 17, bench/missed_sticky.py): 11 more of 515 sticky loops called
     stiction (integrating and lag-dominant processes, He and Kano valves), no
     healthy loop's verdict changed (the three healthy loops with both readings
@@ -675,7 +677,9 @@ def silence_symmetric(evidence: list[Evidence]) -> list[Evidence]:
     says = {x.test: x.says for x in evidence}
     cubic = says.get("bicoherence_cubic") == "stiction"
     triangle = says.get("curve_fit_index") == "stiction"
-    op_triangle = says.get("op_curve_fit") == "stiction"
+    # OP following the error as one in-phase linear relation is a scaled copy of
+    # PV: its shape then repeats PV's, no second reading
+    op_triangle = says.get("op_curve_fit") == "stiction" and says.get("linear_relation") != "no_stiction"
     if not (cubic or (triangle and op_triangle)):
         return evidence
     shown = triangle and (cubic or op_triangle)

@@ -237,6 +237,9 @@ def test_a_half_wave_symmetric_nonlinear_cycle_silences_the_sinusoid_readings():
     assert silence_symmetric(plain) == plain
     # ... unless OP's own half cycles (free of the process lag) are triangles too
     both = [replace_says(x, "stiction") if x.test == "op_curve_fit" else x for x in plain]
+    # ... where OP is not the error's in-phase linear copy (then its shape repeats PV's)
+    assert silence_symmetric(both) == both
+    both = [x for x in both if x.test != "linear_relation"]
     out = {r.test: r for r in silence_symmetric(both)}
     assert all(out[t].says == "n/a" for t in ("bicoherence", "area_ratio", "horch_xcorr")), out
     assert "so are OP's" in out["area_ratio"].reason
