@@ -674,7 +674,8 @@ def _evidence(t: _Tests, n: int, integrating: bool, quality: QualityReport | Non
     if t.sp_steps is not None:
         rows.append(evi.sp_step_evidence(t.sp_steps, cfg))
     sat = quality.saturation_share if quality is not None else 0.0
-    return evi.silence_saturated(evi.silence_symmetric([r for r in rows if r is not None]), sat, cfg)
+    return evi.silence_saturated(evi.silence_symmetric([r for r in rows if r is not None],
+                                                       ctrl_phase=t.ctrl_phase, cfg=cfg), sat, cfg)
 
 
 def _part_oscillation(loop: Loop, e: np.ndarray, part: slice, cfg: DiagnoseConfig) -> OscillationResult | None:

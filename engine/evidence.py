@@ -645,7 +645,8 @@ def silence_saturated(evidence: list[Evidence], saturation_share: float, cfg: Di
 SINE_CLAIMS = ("bicoherence", "area_ratio", "op_curve_fit", "horch_xcorr")
 
 
-def silence_symmetric(evidence: list[Evidence]) -> list[Evidence]:
+def silence_symmetric(evidence: list[Evidence], *, ctrl_phase: float = float("nan"),
+                      cfg: DiagnoseConfig | None = None) -> list[Evidence]:
     """The "no_stiction" votes that claim a sinusoid set to n/a where the data
     show the cycle is not one.
 
@@ -665,9 +666,12 @@ def silence_symmetric(evidence: list[Evidence]) -> list[Evidence]:
     (``curve_fit_index`` says stiction) and a second, independent reading
     confirms the cycle is no sinusoid -- the 3 f0 coupling, or OP's own half
     cycles, free of the process lag, fitting a triangle better than a sine
-    (``op_curve_fit``, He et al. 2007; not where OP follows the error as one
-    in-phase linear relation, ``linear_relation`` says no: OP is then PV's
-    scaled copy, its shape no second reading) -- those tests' "no" reads a
+    (``op_curve_fit``, He et al. 2007; only where the identified PI is
+    integral-dominant at the cycle, ``ctrl_phase`` at least
+    ``cfg.proportional_phase`` from zero, and OP does not follow the error as
+    one in-phase linear relation: else OP is PV's scaled copy, its shape no
+    second reading -- measured: aggressively tuned healthy loops of the
+    development family, bench/dev_family.py) -- those tests' "no" reads a
     sinusoid the data refute. Measured on the development family offsets 12000 and 13000
     (issue 17, bench/missed_sticky.py): 11 more of 515 sticky loops called
     stiction (integrating and lag-dominant processes, He and Kano valves), no
@@ -677,9 +681,14 @@ def silence_symmetric(evidence: list[Evidence]) -> list[Evidence]:
     says = {x.test: x.says for x in evidence}
     cubic = says.get("bicoherence_cubic") == "stiction"
     triangle = says.get("curve_fit_index") == "stiction"
-    # OP following the error as one in-phase linear relation is a scaled copy of
-    # PV: its shape then repeats PV's, no second reading
-    op_triangle = says.get("op_curve_fit") == "stiction" and says.get("linear_relation") != "no_stiction"
+    # OP is a second reading only where the controller's integral shapes it: a
+    # PI proportional-dominant at the cycle (|phase| < proportional_phase; the
+    # phase unknown counts as such) or OP one in-phase linear relation with
+    # the error makes OP a scaled copy of PV, whose shape it then repeats
+    limit = (cfg or DiagnoseConfig()).proportional_phase
+    integral_shaped = bool(np.isfinite(ctrl_phase) and abs(ctrl_phase) >= limit)
+    op_triangle = (says.get("op_curve_fit") == "stiction" and integral_shaped
+                   and says.get("linear_relation") != "no_stiction")
     if not (cubic or (triangle and op_triangle)):
         return evidence
     shown = triangle and (cubic or op_triangle)

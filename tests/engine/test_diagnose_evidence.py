@@ -238,13 +238,16 @@ def test_a_half_wave_symmetric_nonlinear_cycle_silences_the_sinusoid_readings():
     # ... unless OP's own half cycles (free of the process lag) are triangles too
     both = [replace_says(x, "stiction") if x.test == "op_curve_fit" else x for x in plain]
     # ... where OP is not the error's in-phase linear copy (then its shape repeats PV's)
-    assert silence_symmetric(both) == both
+    assert silence_symmetric(both, ctrl_phase=-70.0, cfg=CFG) == both
     both = [x for x in both if x.test != "linear_relation"]
-    out = {r.test: r for r in silence_symmetric(both)}
+    # ... and where the controller's integral shapes OP (a proportional-dominant PI copies PV)
+    assert silence_symmetric(both, ctrl_phase=-20.0, cfg=CFG) == both
+    assert silence_symmetric(both) == both  # phase unknown
+    out = {r.test: r for r in silence_symmetric(both, ctrl_phase=-70.0, cfg=CFG)}
     assert all(out[t].says == "n/a" for t in ("bicoherence", "area_ratio", "horch_xcorr")), out
     assert "so are OP's" in out["area_ratio"].reason
     only_op = [x for x in both if x.test != "curve_fit_index"]
-    assert silence_symmetric(only_op) == only_op  # one shape reading is not enough
+    assert silence_symmetric(only_op, ctrl_phase=-70.0, cfg=CFG) == only_op  # one shape reading is not enough
 
 
 def replace_says(x: Evidence, says: str) -> Evidence:
