@@ -1174,6 +1174,7 @@ def model_witness(
     min_travel_sigmas: float = 10.0,
     linear_nrmse: float = 0.5,
     max_gain_against: float = 0.02,
+    linear_fits: float = 0.2,
     max_samples: int = 4000,
 ) -> ModelWitness:
     """A linear dynamic model OP -> PV against a Hammerstein model with a stiction
@@ -1211,6 +1212,15 @@ def model_witness(
         Where the linear model already predicts the validation PV to this NRMSE
         and the stiction model gains at most ``max_gain_against``, OP and PV are
         one linear dynamic relation: a witness against.
+    linear_fits : float
+        A stiction model that settled on a band above the noise yet predicts
+        the validation PV worse than the linear model (gain below
+        ``-max_gain_against``) missed its fit (a lag where the process
+        integrates, a local minimum): the witness is then "n/a", unless the
+        linear model predicts the validation PV to this NRMSE (R^2 >= 0.96),
+        which leaves no room for a band (measured: ISDB PAP4, healthy, linear
+        0.126 against 0.373 with S 8.8 %; sticky integrating and lag-dominant
+        development-family loops 0.15-0.46).
     max_samples : int
         The linear model's grid, as the identification's (its last this-many
         decimated samples of the fit part).
@@ -1259,13 +1269,15 @@ def model_witness(
     elif gain >= min_gain:
         says, why = "n/a", (f"{figures}; but S is within OP's noise ({min_S_sigmas:g} sd {min_S_sigmas * noise:.3g}) "
                             f"or under {min_S:g} %: what noise alone fits, or within a good valve's specification")
-    elif gain < -max_gain_against and S >= max(min_S_sigmas * noise, min_S):
+    elif gain < -max_gain_against and S >= max(min_S_sigmas * noise, min_S) and nrmse_l > linear_fits:
         # The stiction model holds the linear one (S = 0 is a linear valve):
         # settling on a real band yet predicting held-out PV worse than the
         # linear model means its fit missed (a lag where the process
         # integrates, a local minimum of the (S, J) search), so the comparison
         # says nothing either way. (A fit that found no band and predicts
-        # worse only through its linear part still says "no band".)
+        # worse only through its linear part still says "no band"; a linear
+        # model that predicts held-out PV within ``linear_fits`` of its spread,
+        # R^2 >= 0.96, leaves no room for a band whatever the stiction fit did.)
         says, why = "n/a", (f"{figures}: the stiction model, which holds the linear one (S = 0), settled on a "
                             "band and predicts worse, so its fit missed: no comparison")
     elif nrmse_l <= linear_nrmse and gain <= max_gain_against:
