@@ -672,11 +672,12 @@ def silence_symmetric(evidence: list[Evidence], *, ctrl_phase: float = float("na
     one in-phase linear relation: else OP is PV's scaled copy, its shape no
     second reading -- measured: aggressively tuned healthy loops of the
     development family, bench/dev_family.py) -- those tests' "no" reads a
-    sinusoid the data refute. Measured on the development family offsets 12000 and 13000
-    (issue 17, bench/missed_sticky.py): 11 more of 515 sticky loops called
-    stiction (integrating and lag-dominant processes, He and Kano valves), no
-    healthy loop's verdict changed (the three healthy loops with both readings
-    were already decided by the other tests).
+    sinusoid the data refute. Measured on the test family's development
+    offsets 11000, 12000 and 13000 (issue 17, bench/missed_sticky.py; with the
+    model witness's n/a where its stiction fit missed): sticky loops called
+    stiction 482 -> 497 of 786 (integrating 45 -> 50 of 120, lag-dominant
+    98 -> 104 of 201, He valves 128 -> 136 of 228), no healthy loop's verdict
+    changed (294).
     """
     says = {x.test: x.says for x in evidence}
     cubic = says.get("bicoherence_cubic") == "stiction"
