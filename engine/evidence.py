@@ -18,6 +18,7 @@ linear_relation_evidence -- OP and the error one in-phase linear relation: a wit
 model_witness_evidence  -- a Hammerstein model with a stiction valve against a linear one, held out
 silence_linear          -- the readings that need PV to hold while OP travels n/a there
 silence_saturated       -- shape tests' stiction votes n/a where OP sits at a limit
+silence_symmetric       -- the votes that claim a sinusoid n/a where the cycle's shape refutes one
 
 Each builder reads one test's result and says "stiction", "no_stiction" or
 "n/a" with its reason; :func:`engine.diagnose.decide` weighs the votes.
@@ -52,6 +53,7 @@ __all__ = [
     "model_slip_evidence",
     "shape_evidence",
     "silence_saturated",
+    "silence_symmetric",
     "sp_step_evidence",
     "stickslip_evidence",
     "stickslip_mv_evidence",
@@ -651,6 +653,73 @@ def silence_saturated(evidence: list[Evidence], saturation_share: float, cfg: Di
             "makes this shape, so it does not single out the valve")
     return [replace(x, says="n/a", reason=x.reason + note)
             if x.test in SHAPE_TESTS and x.says == "stiction" else x for x in evidence]
+
+
+#: Tests whose "no_stiction" claims a sinusoidal (or at least not a half-wave
+#: symmetric, piecewise-linear) cycle: the quadratic bicoherence (a zero
+#: bispectrum), the area ratio (R = 1), He et al.'s OP fit (a rounded OP) and
+#: Horch's even cross-correlation.
+SINE_CLAIMS = ("bicoherence", "area_ratio", "op_curve_fit", "horch_xcorr")
+
+
+def silence_symmetric(evidence: list[Evidence], *, ctrl_phase: float = float("nan"),
+                      cfg: DiagnoseConfig | None = None) -> list[Evidence]:
+    """The "no_stiction" votes that claim a sinusoid set to n/a where the data
+    show the cycle is not one.
+
+    Notes
+    -----
+    The quadratic bicoherence reads even harmonics only: a cycle with odd
+    harmonics alone (half-wave symmetric: a triangle, a square) has a zero
+    bispectrum, so its "linear" is no evidence against stiction where the
+    3 f0 row finds the fundamental phase-locked to its third harmonic
+    (:func:`bicoherence_cubic_evidence`; Collis et al. 1998). Behind an
+    integrating or lag-dominant process a sticky valve makes exactly such a
+    symmetric cycle: PV a triangle, so the error's area ratio is 1 (Singhal &
+    Salsbury 2005's R tells a relay response from a sinusoid only on a
+    self-regulating process), the bispectrum zero, the OP-PV cross-correlation
+    even (Horch 1999: the test is for self-regulating processes). So where
+    PV's half cycles fit a triangle or relay better than a sine
+    (``curve_fit_index`` says stiction) and a second, independent reading
+    confirms the cycle is no sinusoid -- the 3 f0 coupling, or OP's own half
+    cycles, free of the process lag, fitting a triangle better than a sine
+    (``op_curve_fit``, He et al. 2007; only where the identified PI is
+    integral-dominant at the cycle, ``ctrl_phase`` at least
+    ``cfg.proportional_phase`` from zero, and OP does not follow the error as
+    one in-phase linear relation: else OP is PV's scaled copy, its shape no
+    second reading -- measured: aggressively tuned healthy loops of the
+    development family, bench/dev_family.py) -- those tests' "no" reads a
+    sinusoid the data refute. Measured on the test family's development
+    offsets 11000, 12000 and 13000 (issue 17, bench/missed_sticky.py; with the
+    model witness's n/a where its stiction fit missed): sticky loops called
+    stiction 482 -> 497 of 786 (integrating 45 -> 50 of 120, lag-dominant
+    98 -> 104 of 201, He valves 128 -> 136 of 228), no healthy loop's verdict
+    changed (294).
+    """
+    says = {x.test: x.says for x in evidence}
+    cubic = says.get("bicoherence_cubic") == "stiction"
+    triangle = says.get("curve_fit_index") == "stiction"
+    # OP is a second reading only where the controller's integral shapes it: a
+    # PI proportional-dominant at the cycle (|phase| < proportional_phase; the
+    # phase unknown counts as such) or OP one in-phase linear relation with
+    # the error makes OP a scaled copy of PV, whose shape it then repeats
+    limit = (cfg or DiagnoseConfig()).proportional_phase
+    integral_shaped = bool(np.isfinite(ctrl_phase) and abs(ctrl_phase) >= limit)
+    op_triangle = (says.get("op_curve_fit") == "stiction" and integral_shaped
+                   and says.get("linear_relation") != "no_stiction")
+    if not (cubic or (triangle and op_triangle)):
+        return evidence
+    shown = triangle and (cubic or op_triangle)
+    tests = SINE_CLAIMS if shown else ("bicoherence",)
+    why = []
+    if cubic:
+        why.append("f0 is phase-locked to its third harmonic (a half-wave-symmetric nonlinear cycle, zero bispectrum)")
+    if shown:
+        why.append("PV's half cycles are triangles or relays" + (", and so are OP's" if op_triangle else "")
+                   + ", as a sticky valve behind an integrating or lag-dominant process makes them")
+    note = "; but " + " and ".join(why) + ": this reading claims a sinusoid the data refute"
+    return [replace(x, says="n/a", reason=x.reason + note)
+            if x.test in tests and x.says == "no_stiction" else x for x in evidence]
 
 
 def linear_relation_evidence(d: Discrimination, cfg: DiagnoseConfig) -> Evidence:
