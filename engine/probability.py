@@ -129,6 +129,12 @@ def stiction_probability(evidence: Iterable[Evidence], *, oscillating: bool, swi
 #: 0.268; [0, 0.2) 300, 0.048, 0.020. p_lo / p_hi 0.35 / 0.65 (chosen with an earlier fit: 0.30 /
 #: 0.70 left the quiet loops, no vote and no oscillation, inconclusive): sticky found 0.808,
 #: healthy cleared 0.958, inconclusive 3.9 %, 2 false alarms of 432 (in-sample).
+#: Fourth session: model_witness:stiction alone refitted (``--only model_witness:stiction
+#: --class-weights``, the rest held) on 1057 development loops that now include 24 class-h-like
+#: loops of the development ranges (dev_family_h): 1.089 -> 1.457. The witness is the one vote a
+#: quiet sticky loop without a cycle has (issue 17 class 1); the full refit on the same loops
+#: cleared fewer healthy loops (0.78 against 0.96 in-sample) and was not taken. In-sample: sticky
+#: found 0.796 -> 0.815, false alarms 2 -> 7 of 576, inconclusive 4.3 -> 2.9 %.
 STICTION_MODEL = ProbabilityModel(
     intercept=-0.795,
     coef={
@@ -156,7 +162,7 @@ STICTION_MODEL = ProbabilityModel(
         "valve_stuck:stiction": 0.053,
         "linear_relation:no_stiction": -0.747,
         "sp_step_response:stiction": 0.402,
-        "model_witness:stiction": 1.089,
+        "model_witness:stiction": 1.457,
         "model_witness:no_stiction": -0.734,
         "oscillating": -0.542,
         "swing": -0.22,
