@@ -50,16 +50,24 @@ def test_contract_keys_and_json():
 
 
 def test_slow_swing_in_seconds():
-    # 1.5 cycles of a 600-sample swing sampled at 2 s: no oscillation, a 1200 s swing
+    # 1.5 cycles of a 600-sample swing sampled at 2 s: no oscillation, a 1200 s swing. OP is the
+    # integral of the error (a quarter cycle behind it), as a PI's integral action gives a slow
+    # swing; OP in phase with the error would be averaging control, which linear_relation clears.
     t = np.arange(900)
     rng = np.random.default_rng(0)
     pv = 50 + 3 * np.sin(2 * np.pi * t / 600) + 0.1 * rng.standard_normal(t.size)
-    op = 40 - 2 * np.sin(2 * np.pi * (t - 40) / 600) + 0.1 * rng.standard_normal(t.size)
+    op = 40 + 2 * np.cos(2 * np.pi * t / 600) + 0.1 * rng.standard_normal(t.size)
     r = report_from_diagnosis(diagnose(Loop(pv=pv, op=op, sp=np.full(t.size, 50.0), ts=2.0, name="LIC7"),
                                        DiagnoseConfig(model_check=False, compensation=False)))
     assert r["oscillation"]["detected"] is False
     assert r["oscillation"]["swing_period"] == pytest.approx(1200.0, rel=0.15)
     assert r["verdict"] == "inconclusive" and "at least 3 cycles" in r["reason"]
+    # the same swing with OP in phase with the error (proportional action dominating): averaging
+    # control, cleared by the linear relation whatever the swing's length
+    op_p = 40 - 2 * np.sin(2 * np.pi * (t - 40) / 600) + 0.1 * rng.standard_normal(t.size)
+    r = report_from_diagnosis(diagnose(Loop(pv=pv, op=op_p, sp=np.full(t.size, 50.0), ts=2.0, name="LIC7"),
+                                       DiagnoseConfig(model_check=False, compensation=False)))
+    assert r["verdict"] == "no_stiction" and "linear_relation" in r["reason"], r["reason"]
 
 
 def test_plots_only_on_request():
