@@ -392,9 +392,11 @@ def bicoherence_test(
     L = bic2.size
     k_eff = K_EFF_FACTOR * K if overlap > 0 else float(K)
     l_eff = max(1.0, L_EFF_FACTOR * L)
-    from scipy import stats as _stats
+    # chi-squared quantiles as scipy.stats.chi2.ppf computes them (2 P^-1(df/2, q)),
+    # without importing scipy.stats (a quarter of a second at a command's start, issue 19)
+    from scipy.special import gammaincinv
     mean = float(bic2.mean())
-    crit_mean = float(_stats.chi2.ppf(1.0 - alpha, 2.0 * l_eff) / (2.0 * k_eff * l_eff))
+    crit_mean = float(2 * gammaincinv(2.0 * l_eff / 2, 1.0 - alpha) / (2.0 * k_eff * l_eff))
     ngi = mean - crit_mean
     med = float(np.median(bic2))
     mu0 = max(1.0 / k_eff, med / np.log(2.0))
@@ -405,7 +407,7 @@ def bicoherence_test(
     kmax = int(np.argmax(bic2))
     bmax = float(bic2[kmax])
     nli = bmax - crit_max
-    crit_bin = float(_stats.chi2.ppf(1.0 - alpha, 2.0) / (2.0 * k_eff))
+    crit_bin = float(2 * gammaincinv(2.0 / 2, 1.0 - alpha) / (2.0 * k_eff))
     quadratic = bool(ngi > 0 and nli > 0)
     # cubic coupling of the fundamental (a half-wave-symmetric limit cycle has a
     # zero bispectrum: odd harmonics only, so f1 + f2 never lands on a harmonic)

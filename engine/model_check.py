@@ -83,7 +83,7 @@ from engine.linear_fit import (
     search_grids,
     tau_grid,
 )
-from engine.series import dominant_period, fill_gaps, peak_frequency, welch_spectra
+from engine.series import dominant_period, fill_gaps, find_peaks, lsq_detrend, peak_frequency, welch_spectra
 from engine.split import Split, make_split
 from engine.types import Loop
 from engine.valves import KERNEL_CHOUDHURY, KERNEL_KANO, KERNEL_TLBT
@@ -777,8 +777,7 @@ def _spectrum(r: np.ndarray, ts: float,
               cfg: ModelCheckConfig) -> tuple[np.ndarray, np.ndarray, tuple[float, ...]]:
     """Periodogram of the residual (Welch, Hann) with its main peaks' periods (s)."""
     x = fill_gaps(r)
-    from scipy import signal
-    x = signal.detrend(x)
+    x = lsq_detrend(x)
     seg = cfg.welch_segment
     nper = int(min(x.size, seg if x.size >= 2 * seg else x.size))
     f, p = welch_spectra(x, nperseg=nper)  # scipy.signal.welch's numbers, vectorised
@@ -786,7 +785,7 @@ def _spectrum(r: np.ndarray, ts: float,
     f, p = f[ok], p[ok]
     if p.size < 3 or not np.any(p > 0):
         return ts / f, p, ()
-    pk, prop = signal.find_peaks(p, prominence=cfg.peak_prominence * p.max())
+    pk, _ = find_peaks(p, prominence=cfg.peak_prominence * p.max())
     order = np.argsort(p[pk])[::-1][: cfg.max_peaks]
     peaks = tuple(float(ts / f[pk[i]]) for i in order)
     return ts / f, p, peaks
@@ -944,9 +943,8 @@ def _ext_drift(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fitted] 
         return None
     op = data.op[: data.n_fit]
     th = op.size // ctx.cfg.drift_evidence_parts
-    from scipy import signal
-    a1 = float(np.nanstd(signal.detrend(op[:th])))
-    a3 = float(np.nanstd(signal.detrend(op[-th:])))
+    a1 = float(np.nanstd(lsq_detrend(op[:th])))
+    a3 = float(np.nanstd(lsq_detrend(op[-th:])))
     ev = (f"the OP oscillation changes over the fit part: std {_fmt(a1 / ctx.g)} in its first third, "
           f"{_fmt(a3 / ctx.g)} in the last")
     S = cur.spec.S
@@ -1001,8 +999,8 @@ def _ext_disturbance(cur: _Fitted, data: _Data, ctx: _Context) -> tuple[str, _Fi
         return None
     f0 = best.spec.f_dist
     # share of the residual's power within +-10 % of the peak frequency
-    from scipy import signal
-    fr, pr = signal.periodogram(signal.detrend(fill_gaps(r)), fs=1.0)
+    rd = lsq_detrend(fill_gaps(r))
+    fr, pr = welch_spectra(rd, nperseg=rd.size, window="boxcar", noverlap=0)  # scipy.signal.periodogram's
     band = (fr > (1.0 - cfg.load_share_band) * f0) & (fr < (1.0 + cfg.load_share_band) * f0)
     share = float(pr[band].sum() / pr.sum()) if pr.sum() > 0 else 0.0
     ev = (f"residual has a {_fmt(ts / f0)} s peak ({100 * share:.0f} % of its power) that the valve "

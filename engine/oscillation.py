@@ -419,9 +419,10 @@ def _dominant_frequency(a: np.ndarray, alpha: float = 1e-3) -> tuple[float, bool
     # ~0.6 w_eff degrees of freedom (log-mean efficiency), Hann correlation 1.94
     m_c = np.maximum(1.0, m[centres] / 1.94)
     w_c = np.maximum(2.0, 0.6 * wc / 1.94)
-    from scipy import stats as _stats
-    # the distribution's own isf (a frozen distribution rebuilds its docstrings: ~1 ms a call)
-    crit_c = _stats.f.isf(alpha / n_indep, 2.0 * m_c, 2.0 * w_c)
+    from scipy.special import fdtri
+    # the F upper quantile as scipy.stats.f.isf computes it (its _ppf of 1 - q), without
+    # importing scipy.stats (a quarter of a second at a command's start, issue 19)
+    crit_c = fdtri(2.0 * m_c, 2.0 * w_c, 1.0 - alpha / n_indep)
     crit = np.interp(np.log(sel), np.log(centres), crit_c)
     score = prom / crit
     j = int(np.argmax(score))

@@ -14,6 +14,14 @@ spectrum_peak    -- frequency of the largest ordinate of a spectrum inside an op
 peak_frequency   -- periodogram peak of a series inside a band (cycles per sample)
 dominant_period  -- the cycle's period in samples from the periodogram (NaN if none)
 welch_spectra    -- Welch's auto (and cross) spectral densities, scipy.signal.welch / csd's numbers
+hann_window      -- the periodic Hann window, scipy.signal.get_window("hann_periodic", m)'s numbers
+lsq_detrend      -- scipy.signal.detrend(x) (type linear) bit for bit
+lfilter          -- scipy.signal.lfilter(b, a, x) bit for bit (direct form II transposed, numba)
+find_peaks       -- scipy.signal.find_peaks(x, prominence=p)'s peaks and prominences (numba)
+
+scipy.signal's package import costs about a quarter of a second (and imports
+scipy.stats), a third of a short ``loopscope analyze`` (issue 19): the engine
+does not import it, and these give the numbers of the few calls it made.
 
 The oscillation detector's ACF zero-crossing period (engine.oscillation,
 Thornhill et al. 2003) is the reference for whether a loop oscillates; the
@@ -23,14 +31,20 @@ ranges and band-pass centres.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
+from engine._jit import cache_depends_on  # noqa: F401 - imported first: its cache set-up precedes any kernel
 from engine.errors import InputError, InsufficientData
 
 __all__ = [
     "detrend",
     "dominant_period",
     "fill_gaps",
+    "find_peaks",
+    "hann_window",
+    "lfilter",
+    "lsq_detrend",
     "peak_frequency",
     "periodogram",
     "spectrum_peak",
@@ -212,36 +226,59 @@ def dominant_period(x: np.ndarray) -> float:
     return 1.0 / f if np.isfinite(f) else float("nan")
 
 
-def welch_spectra(x: np.ndarray, y: np.ndarray | None = None, *, nperseg: int = 256
-                  ) -> tuple[np.ndarray, ...]:
+def hann_window(m: int) -> np.ndarray:
+    """The periodic (DFT-even) Hann window of ``m`` samples (Harris 1978, eq. 27a).
+
+    ``scipy.signal.get_window("hann_periodic", m)`` bit for bit: scipy's general
+    cosine window ``0.5 + 0.5 cos(t)`` on ``m + 1`` points of ``[-pi, pi]``, the
+    last dropped (the constant term's ``0.5 * cos(0 * t)`` is exactly 0.5).
+    """
+    if m <= 1:
+        return np.ones(m)
+    fac = np.linspace(-np.pi, np.pi, m + 1, dtype=np.float64)
+    w = np.zeros(m + 1, dtype=np.float64)
+    for k, c in enumerate((0.5, 0.5)):  # scipy's summation order, term by term
+        w += np.float64(c) * np.cos(k * fac)
+    return w[:-1]
+
+
+def welch_spectra(x: np.ndarray, y: np.ndarray | None = None, *, nperseg: int = 256,
+                  window: str = "hann", noverlap: int | None = None) -> tuple[np.ndarray, ...]:
     """Welch's spectral densities (Welch 1967): ``(f, Pxx)``, or ``(f, Pxx, Pyy, Pxy)`` with ``y``.
 
     The numbers of ``scipy.signal.welch(x, nperseg=nperseg)`` and
     ``scipy.signal.csd(x, y, nperseg=nperseg)`` bit for bit (periodic Hann window,
     half-overlapping segments, each segment's mean removed, density scaling, fs = 1,
     one-sided, mean over segments), with ``nperseg`` clipped to the record's length.
+    ``window="boxcar", noverlap=0`` with ``nperseg = x.size`` gives
+    ``scipy.signal.periodogram(x)`` (one rectangular segment, its mean removed).
     scipy (1.17) transforms the segments one by one in Python, about 0.3 ms each:
     on a day at 1 s with 256-sample segments that is 675 segments per series. Here
     all segments go through one FFT call, and with ``y`` the two series' transforms
     are shared by the three spectra (scipy computes four).
     """
     from scipy import fft as _fft
-    from scipy.signal import ShortTimeFFT, get_window
 
     a = np.asarray(x, dtype=float)
     n = a.size
     m = min(int(nperseg), n)
-    noverlap = m // 2
-    # the same window object as scipy.signal.csd builds, so the scaled window is identical
-    sft = ShortTimeFFT(get_window("hann_periodic", m), m - noverlap, 1.0, fft_mode="onesided", mfft=m,
-                       scale_to="psd", phase_shift=None)
-    hop = sft.hop
+    noverlap = m // 2 if noverlap is None else int(noverlap)
+    if window == "hann":
+        w = hann_window(m)
+    elif window == "boxcar":
+        w = np.ones(m)
+    else:
+        raise InputError(f"window must be 'hann' or 'boxcar', got {window!r}")
+    # scipy's ShortTimeFFT psd scaling: Python's sum of the squares, fs = 1
+    win = w * (1 / np.sqrt(sum(w.real ** 2 + w.imag ** 2) / 1.0))
+    hop = m - noverlap
     k = (n - noverlap) // hop  # segments, as csd's p1 (none sticks out past the end)
+    freqs = _fft.rfftfreq(m, 1.0)
 
     def stft(b: np.ndarray) -> np.ndarray:
         seg = np.lib.stride_tricks.sliding_window_view(b, m)[: (k - 1) * hop + 1: hop]
         seg = seg - np.mean(seg, axis=-1, keepdims=True)
-        spec: np.ndarray = _fft.rfft(seg * sft.win, n=m, axis=-1)
+        spec: np.ndarray = _fft.rfft(seg * win, n=m, axis=-1)
         return spec
 
     def average(P: np.ndarray) -> np.ndarray:
@@ -255,6 +292,127 @@ def welch_spectra(x: np.ndarray, y: np.ndarray | None = None, *, nperseg: int = 
     Sx = stft(a)
     pxx = average(Sx.real ** 2 + Sx.imag ** 2)
     if y is None:
-        return sft.f, pxx
+        return freqs, pxx
     Sy = stft(np.asarray(y, dtype=float))
-    return sft.f, pxx, average(Sy.real ** 2 + Sy.imag ** 2), average(Sy * Sx.conj())
+    return freqs, pxx, average(Sy.real ** 2 + Sy.imag ** 2), average(Sy * Sx.conj())
+
+
+def lsq_detrend(x: np.ndarray) -> np.ndarray:
+    """``x`` less its least-squares line: ``scipy.signal.detrend(x)`` bit for bit.
+
+    The same design matrix (``[k / n, 1]``, k = 1..n) and the same LAPACK
+    least-squares solve (``scipy.linalg.lstsq``, gelsd) as scipy's. Unlike
+    :func:`detrend`, NaNs are not skipped (they propagate, as in scipy).
+    """
+    from scipy import linalg as _linalg
+
+    data = np.array(x, dtype=float).reshape(-1, 1)
+    n = data.shape[0]
+    A = np.ones((n, 2), float)
+    A[:, 0] = np.arange(1, n + 1, dtype=float) / n
+    coef = _linalg.lstsq(A, data)[0]
+    out: np.ndarray = (data - A @ coef).reshape(-1)
+    return out
+
+
+@numba.njit(cache=True)
+def _lfilter_rows(b: np.ndarray, a: np.ndarray, x: np.ndarray) -> np.ndarray:  # pragma: no cover - numba
+    """Direct form II transposed over each row of ``x``, in scipy's C order (_linear_filter)."""
+    nb = b.size
+    y = np.empty_like(x)
+    z = np.zeros(max(nb - 1, 1))
+    for r in range(x.shape[0]):
+        z[:] = 0.0
+        for i in range(x.shape[1]):
+            xn = x[r, i]
+            if nb > 1:
+                yn = z[0] + b[0] * xn
+                for j in range(nb - 2):
+                    z[j] = z[j + 1] + xn * b[j + 1] - yn * a[j + 1]
+                z[nb - 2] = xn * b[nb - 1] - yn * a[nb - 1]
+            else:
+                yn = xn * b[0]
+            y[r, i] = yn
+    return y
+
+
+def lfilter(b: np.ndarray, a: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """The IIR filter ``a(q) y = b(q) x`` along the last axis from rest: ``scipy.signal.lfilter(b, a, x)``.
+
+    Bit for bit with scipy's C code (direct form II transposed, Oppenheim &
+    Schafer 1989, sec. 6.5): ``b`` and ``a`` zero-padded to one length and divided
+    by ``a[0]`` when it is not 1, then per sample
+    ``y = z0 + b0 x``, ``z_j = z_(j+1) + x b_(j+1) - y a_(j+1)``. For ``a`` of one
+    coefficient scipy convolves instead: the same here (``b / a0``, then ``np.convolve``).
+    """
+    bb = np.atleast_1d(np.asarray(b, dtype=float))
+    aa = np.atleast_1d(np.asarray(a, dtype=float))
+    xx = np.asarray(x, dtype=float)
+    if aa.size == 1:
+        flat = xx.reshape(-1, xx.shape[-1]) if xx.ndim else xx.reshape(1, 1)
+        bb = bb / aa[0]
+        out = np.array([np.convolve(bb, row)[: row.size] for row in flat])
+        return out.reshape(xx.shape)
+    nt = max(aa.size, bb.size)
+    bp = np.zeros(nt)
+    ap = np.zeros(nt)
+    bp[: bb.size] = bb
+    ap[: aa.size] = aa
+    if ap[0] != 1.0:
+        a0 = ap[0]
+        bp = bp / a0
+        ap = ap / a0
+    rows = np.ascontiguousarray(xx.reshape(-1, xx.shape[-1]))
+    return _lfilter_rows(bp, ap, rows).reshape(xx.shape)
+
+
+@numba.njit(cache=True)
+def _peaks_prominences(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - numba
+    """scipy's _local_maxima_1d (plateau midpoints) and _peak_prominences (no window)."""
+    n = x.size
+    peaks = np.empty(n // 2 + 1, np.int64)
+    m = 0
+    i = 1
+    i_max = n - 1
+    while i < i_max:
+        if x[i - 1] < x[i]:
+            i_ahead = i + 1
+            while i_ahead < i_max and x[i_ahead] == x[i]:
+                i_ahead += 1
+            if x[i_ahead] < x[i]:
+                peaks[m] = (i + i_ahead - 1) // 2
+                m += 1
+                i = i_ahead
+        i += 1
+    peaks = peaks[:m]
+    prom = np.empty(m)
+    for p in range(m):
+        pk = peaks[p]
+        left_min = x[pk]
+        j = pk
+        while j >= 0 and x[j] <= x[pk]:
+            if x[j] < left_min:
+                left_min = x[j]
+            j -= 1
+        right_min = x[pk]
+        j = pk
+        while j <= n - 1 and x[j] <= x[pk]:
+            if x[j] < right_min:
+                right_min = x[j]
+            j += 1
+        prom[p] = x[pk] - max(left_min, right_min)
+    return peaks, prom
+
+
+def find_peaks(x: np.ndarray, prominence: float) -> tuple[np.ndarray, np.ndarray]:
+    """Local maxima of ``x`` at least ``prominence`` above their higher base, with their prominences.
+
+    The peaks of ``scipy.signal.find_peaks(x, prominence=prominence)`` and its
+    ``"prominences"``: a peak is a sample (a plateau's middle, rounded down) above
+    both neighbours; its prominence is its height over the higher of the lowest
+    points between it and the nearest higher sample on either side (or the end).
+    """
+    a = np.ascontiguousarray(np.asarray(x, dtype=np.float64))
+    peaks, prom = _peaks_prominences(a)
+    keep = prominence <= prom
+    return peaks[keep], prom[keep]

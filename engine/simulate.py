@@ -46,6 +46,7 @@ from engine.compensators import (
     comp_step,
 )
 from engine.errors import InputError
+from engine.series import lfilter
 from engine.types import Loop
 from engine.valves import ValveModel
 
@@ -160,8 +161,7 @@ class DiscreteProcess:
         u = np.asarray(u, dtype=float)
         num, den = self._arrays()
         b = np.concatenate([np.zeros(self.delay), num])
-        from scipy import signal as _signal
-        return _signal.lfilter(b, den, u, axis=-1)
+        return lfilter(b, den, u)
 
     def _arrays(self) -> tuple[np.ndarray, np.ndarray]:
         return np.asarray(self.num, dtype=float), np.asarray(self.den, dtype=float)
@@ -353,8 +353,7 @@ class FilteredNoise:
         ts = float(t[1] - t[0]) if t.size > 1 else 1.0
         a = np.exp(-ts / self.tau)
         w = rng.standard_normal(t.size) * np.sqrt(self.var * (1 - a * a))
-        from scipy import signal as _signal
-        return _signal.lfilter([1.0], [1.0, -a], w)
+        return lfilter(np.array([1.0]), np.array([1.0, -a]), w)
 
 
 def setpoint_sequence(n: int, steps: Sequence[tuple[float, float]], ts: float = 1.0,
