@@ -24,7 +24,7 @@ from numpy.typing import ArrayLike
 
 from engine.errors import InputError
 from engine.oscillation import prepare_series
-from engine.series import spectrum_peak
+from engine.series import decimate, spectrum_peak
 
 __all__ = [
     "BicoherenceResult",
@@ -380,8 +380,7 @@ def bicoherence_test(
     if nfft < 16:
         raise InputError(f"nfft must be >= 16, got {nfft}")
     if q > 1:
-        from scipy import signal as _signal
-        a = _signal.decimate(a, q, ftype="fir", zero_phase=True)
+        a = decimate(a, q)
     if a.size < 4 * nfft:
         raise InputError(f"x must have >= {4 * nfft * q} samples for nfft={nfft}, got {a.size * q}")
     if float(np.std(a)) == 0.0:

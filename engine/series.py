@@ -18,6 +18,7 @@ hann_window      -- the periodic Hann window, scipy.signal.get_window("hann_peri
 lsq_detrend      -- scipy.signal.detrend(x) (type linear) bit for bit
 lfilter          -- scipy.signal.lfilter(b, a, x) bit for bit (direct form II transposed, numba)
 find_peaks       -- scipy.signal.find_peaks(x, prominence=p)'s peaks and prominences (numba)
+decimate         -- scipy.signal.decimate(x, q, ftype="fir", zero_phase=True) bit for bit (numba)
 
 scipy.signal's package import costs about a quarter of a second (and imports
 scipy.stats), a third of a short ``loopscope analyze`` (issue 19): the engine
@@ -39,6 +40,7 @@ from engine.errors import InputError, InsufficientData
 
 __all__ = [
     "detrend",
+    "decimate",
     "dominant_period",
     "fill_gaps",
     "find_peaks",
@@ -416,3 +418,63 @@ def find_peaks(x: np.ndarray, prominence: float) -> tuple[np.ndarray, np.ndarray
     peaks, prom = _peaks_prominences(a)
     keep = prominence <= prom
     return peaks[keep], prom[keep]
+
+
+def _fir_lowpass(q: int) -> np.ndarray:
+    """scipy.signal.firwin(20 q + 1, 1 / q, window="hamming"): decimate's FIR design.
+
+    A windowed sinc (Oppenheim & Schafer 1989, sec. 7.4) of cutoff 1/q of Nyquist,
+    symmetric Hamming window, unit gain at DC, in scipy's operation order.
+    """
+    numtaps = 20 * q + 1
+    cut = 1.0 / q / float(1.0)
+    m = np.arange(0, numtaps, dtype=np.float64) - 0.5 * (numtaps - 1)
+    h = 0 + cut * np.sinc(cut * m)
+    h -= np.float64(0.0) * np.sinc(0.0 * m)
+    fac = np.linspace(-np.pi, np.pi, numtaps, dtype=np.float64)
+    win = np.zeros(numtaps, dtype=np.float64)
+    for k, c in enumerate((0.54, 1.0 - 0.54)):  # scipy's general_hamming(0.54) coefficients
+        win += np.float64(c) * np.cos(k * fac)
+    h *= win
+    h /= np.sum(h * np.cos(np.pi * m * 0.0))
+    return h
+
+
+@numba.njit(cache=True)
+def _fir_downsample(x: np.ndarray, h: np.ndarray, q: int, j0: int,
+                    n_out: int) -> np.ndarray:  # pragma: no cover - numba
+    """y[j] = sum_k x[k] h[jq - k] for j = j0 .. j0 + n_out - 1, k ascending (scipy's upfirdn order)."""
+    n = x.size
+    L = h.size
+    y = np.empty(n_out)
+    for jj in range(n_out):
+        c = (j0 + jj) * q
+        k0 = max(0, c - L + 1)
+        k1 = min(c, n - 1)
+        acc = 0.0
+        for k in range(k0, k1 + 1):
+            acc = acc + x[k] * h[c - k]
+        y[jj] = acc
+    return y
+
+
+def decimate(x: np.ndarray, q: int) -> np.ndarray:
+    """Every q-th sample of ``x`` after a zero-phase FIR low-pass (cutoff 1/q of Nyquist).
+
+    ``scipy.signal.decimate(x, q, ftype="fir", zero_phase=True)`` bit for bit: its
+    Hamming-windowed sinc of 20 q + 1 taps (:func:`_fir_lowpass`), applied as
+    ``resample_poly(x, 1, q)`` does (the filter's delay removed by padding it with
+    zeros in front, zero signal outside the record, products summed in scipy's order).
+    """
+    a = np.ascontiguousarray(np.asarray(x, dtype=np.float64))
+    q = int(q)
+    if q == 1:
+        return a.copy()
+    h = _fir_lowpass(q)
+    half_len = (h.size - 1) // 2
+    n_in = a.size
+    n_out = n_in // q + bool(n_in % q)
+    n_pre_pad = q - half_len % q
+    n_pre_remove = (half_len + n_pre_pad) // q
+    hp = np.concatenate((np.zeros(n_pre_pad), h))
+    return _fir_downsample(a, hp, q, n_pre_remove, n_out)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy import signal, special, stats
 
-from engine.series import find_peaks, hann_window, lfilter, lsq_detrend, welch_spectra
+from engine.series import decimate, find_peaks, hann_window, lfilter, lsq_detrend, welch_spectra
 
 
 @pytest.mark.parametrize("m", [1, 2, 3, 7, 16, 64, 255, 256, 1000])
@@ -95,3 +95,9 @@ def test_f_and_chi2_quantiles_are_scipy_stats() -> None:
         for d1 in dfn:
             np.testing.assert_array_equal(special.fdtri(d1, dfd, 1.0 - qi), stats.f.isf(qi, d1, dfd))
             assert 2 * special.gammaincinv(d1 / 2, 1.0 - qi) == stats.chi2.ppf(1.0 - qi, d1)
+
+
+@pytest.mark.parametrize("q, n", [(2, 1000), (3, 1001), (5, 4000), (7, 333), (13, 5000), (40, 20000)])
+def test_decimate_is_scipys_zero_phase_fir(q: int, n: int) -> None:
+    x = np.random.default_rng(q).standard_normal(n).cumsum()
+    np.testing.assert_array_equal(decimate(x, q), signal.decimate(x, q, ftype="fir", zero_phase=True))
