@@ -83,7 +83,14 @@ from engine.linear_fit import (
     search_grids,
     tau_grid,
 )
-from engine.series import dominant_period, fill_gaps, find_peaks, lsq_detrend, peak_frequency, welch_spectra
+from engine.series import (
+    dominant_period,
+    fill_gaps,
+    find_peaks,
+    lsq_detrend,
+    peak_frequency,
+    welch_spectra,
+)
 from engine.split import Split, make_split
 from engine.types import Loop
 from engine.valves import KERNEL_CHOUDHURY, KERNEL_KANO, KERNEL_TLBT

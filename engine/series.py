@@ -303,16 +303,17 @@ def lsq_detrend(x: np.ndarray) -> np.ndarray:
     """``x`` less its least-squares line: ``scipy.signal.detrend(x)`` bit for bit.
 
     The same design matrix (``[k / n, 1]``, k = 1..n) and the same LAPACK
-    least-squares solve (``scipy.linalg.lstsq``, gelsd) as scipy's. Unlike
-    :func:`detrend`, NaNs are not skipped (they propagate, as in scipy).
+    least-squares solve (gelsd, here numpy's: scipy.linalg's import is left to
+    whoever needs it; the test holds the two to the same bits). Unlike
+    :func:`detrend`, NaNs are not skipped: they raise, as in scipy.
     """
-    from scipy import linalg as _linalg
-
     data = np.array(x, dtype=float).reshape(-1, 1)
     n = data.shape[0]
+    if not np.isfinite(data).all():  # scipy.linalg.lstsq's check_finite
+        raise ValueError("array must not contain infs or NaNs")
     A = np.ones((n, 2), float)
     A[:, 0] = np.arange(1, n + 1, dtype=float) / n
-    coef = _linalg.lstsq(A, data)[0]
+    coef = np.linalg.lstsq(A, data, rcond=None)[0]
     out: np.ndarray = (data - A @ coef).reshape(-1)
     return out
 
@@ -427,7 +428,7 @@ def _fir_lowpass(q: int) -> np.ndarray:
     symmetric Hamming window, unit gain at DC, in scipy's operation order.
     """
     numtaps = 20 * q + 1
-    cut = 1.0 / q / float(1.0)
+    cut = 1.0 / q / 1.0  # firwin: the cutoff over Nyquist (1 at fs = 2)
     m = np.arange(0, numtaps, dtype=np.float64) - 0.5 * (numtaps - 1)
     h = 0 + cut * np.sinc(cut * m)
     h -= np.float64(0.0) * np.sinc(0.0 * m)
