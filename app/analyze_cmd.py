@@ -70,8 +70,9 @@ def _skip_scipy_doc_notes() -> None:
 
     scipy 1.16+ parses and rewrites, at import, the docstring of every function its
     ``xp_capabilities``, ``axis_nan_policy``, ``_apply_over_batch`` and deprecation
-    decorators wrap and of its new distribution classes (about 800 when engine.diagnose runs: scipy.signal pulls in
-    scipy.stats, scipy.linalg and scipy.optimize), and fills the docstring templates of
+    decorators wrap and of its new distribution classes (about 800 when engine.diagnose imported scipy.signal,
+    which pulls in scipy.stats; the engine now imports neither, but scipy.optimize, scipy.interpolate and
+    scipy.linalg still carry such decorators), and fills the docstring templates of
     every distribution (``doccer.docformat``), only to add notes and parameters for the
     HTML docs; a short-lived command pays that at each start. Here the parser is a
     stand-in that keeps each docstring as written and the filling is skipped: ``help()``

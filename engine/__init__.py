@@ -72,7 +72,7 @@ from typing import Any as _Any
 _Exported = _Callable[..., _Any] | type
 
 # Lazy re-exports (PEP 562): ``import engine.types`` from the readers must not pay
-# for numba and scipy.signal; a name is imported from its module on first use.
+# for numba and scipy; a name is imported from its module on first use.
 _WHERE = {
     "run_bench": "bench_tests",
     "bicoherence_test": "bicoherence",
