@@ -59,8 +59,8 @@ def test_the_catalogue_is_lazy_and_complete():
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("errors",),                       # the exceptions
     ("types",),                        # Loop
-    ("series", "archive", "split"),    # primitives on one series / on the archive's sampling / the split
-    ("_jit",),                         # the numba cache helper
+    ("_jit",),                         # the numba cache helper (and the process's allocator setting)
+    ("series", "archive", "split"),    # primitives on one series (some compiled) / the archive's sampling / the split
     ("valves", "compensators"),        # compiled valve and compensator kernels and their models
     ("simulate",),                     # the closed loop inlining both
     ("linear_fit",),                   # output-error linear fits
