@@ -529,6 +529,7 @@ class _Tests:
     linear: Discrimination | None = None
     sp_steps: disc.StepReading | None = None
     mv_held: int | None = None
+    hold_offset: float = float("nan")
 
     @property
     def pv_frozen(self) -> bool:
@@ -648,8 +649,12 @@ def _run_tests(loop: Loop, pv: np.ndarray, op: np.ndarray, e: np.ndarray, mv: np
     sp_steps = (_run(failures, "sp_step_response", disc.setpoint_step_response, op, pv, pv + e)
                 if loop.sp is not None and not (ss is not None and ss.pv_frozen) else None)
     held = evi.mv_holds(op, mv, ss_mv, cfg) if ss_mv is not None and mv is not None else None
+    # where PV sits during the holds, against SP (a recorded SP, not a level
+    # loop's slope holds; read only where the no-cycle episode gates apply)
+    hold_offset = (ss.hold_offset(e) if ss is not None and loop.sp is not None and not integrating
+                   and not oscillating and ss.count >= cfg.min_episodes else float("nan"))
     return _Tests(osc, oscillating, period, swing, bic, yam, quant, dres, ctrl_phase, ss, ss_mv, linear, sp_steps,
-                  held)
+                  held, hold_offset)
 
 
 def _evidence(t: _Tests, n: int, integrating: bool, quality: QualityReport | None,
@@ -669,8 +674,8 @@ def _evidence(t: _Tests, n: int, integrating: bool, quality: QualityReport | Non
         level_fit = t.dres.get("level_curve_fit")
         sine_pv = integrating and level_fit is not None and level_fit.says == "no_stiction"
         rows.append(evi.stickslip_evidence(t.ss, oscillating=t.oscillating, period=t.period, n=n,
-                                           sine_pv=sine_pv, cfg=cfg))
-        rows.append(evi.stickslip_ramp_evidence(t.ss, sine_pv=sine_pv, cfg=cfg))
+                                           sine_pv=sine_pv, cfg=cfg, hold_offset=t.hold_offset))
+        rows.append(evi.stickslip_ramp_evidence(t.ss, sine_pv=sine_pv, cfg=cfg, hold_offset=t.hold_offset))
     if t.linear is not None:
         rows.append(evi.linear_relation_evidence(t.linear, cfg))
     if t.sp_steps is not None:

@@ -115,6 +115,12 @@ class DiagnoseConfig:
         their stuck phases cover at least this share of the record (75176bf,
         measured: >= 35 % for simulated single slips and stuck-then-slip loops,
         0.9 % for the chance holds of ISDB PAP7, an external disturbance).
+    tracking_hold_sigmas : float
+        In a loop that does not oscillate and records SP, two or more holds
+        all with PV at SP within this many of PV's noise standard deviations
+        (:meth:`engine.stickslip.StickSlipResult.hold_offset`) are the
+        controller tracking a load, and the stick-slip rows say n/a (issue 17:
+        healthy drifting loops).
     max_saturation : float
         Where OP sits at a limit for at least this share of the record, the
         shape tests' stiction votes are silenced (8450d52: the clipping is a
@@ -323,6 +329,7 @@ class DiagnoseConfig:
     min_episodes: int = 2
     min_coverage: float = 0.05
     min_stuck_share: float = 0.05
+    tracking_hold_sigmas: float = 3.0
     max_saturation: float = 0.15
     model_slip_vote: str = "gated"
     model_slip_min_gain: float = 0.15
@@ -539,8 +546,18 @@ def _stuck_samples(episodes: Iterable[Episode]) -> int:
     return sum(ep.stop - ep.start + 1 for ep in episodes)
 
 
+def _tracking(hold_offset: float, cfg: DiagnoseConfig) -> bool:
+    """Every hold sits at SP within ``cfg.tracking_hold_sigmas`` of PV's noise:
+    the controller following a load, not a valve holding PV off SP."""
+    return bool(np.isfinite(hold_offset) and hold_offset < cfg.tracking_hold_sigmas)
+
+
+_TRACKING_NOTE = ("; but in every hold PV sits at SP within its noise (largest |median SP - PV| {:.2g} noise sd): "
+                  "the controller following a drifting load with a moving valve, not a valve stuck off SP")
+
+
 def stickslip_evidence(ss: StickSlipResult, *, oscillating: bool, period: float, n: int,
-                       sine_pv: bool, cfg: DiagnoseConfig) -> Evidence:
+                       sine_pv: bool, cfg: DiagnoseConfig, hold_offset: float = float("nan")) -> Evidence:
     """Stuck-then-slip episodes on PV: ``min_episodes`` or more say stiction
     unless the coverage gates call them chance holds.
 
@@ -556,6 +573,9 @@ def stickslip_evidence(ss: StickSlipResult, *, oscillating: bool, period: float,
         A level loop whose PV half cycles are sinusoidal (level_curve_fit says
         no_stiction): the "holds" of dPV/dt are the crests of a sinusoidal slope.
     cfg : DiagnoseConfig
+    hold_offset : float
+        :meth:`engine.stickslip.StickSlipResult.hold_offset` (NaN: not read):
+        below ``cfg.tracking_hold_sigmas`` every hold has PV at SP.
     """
     says = "stiction" if ss.count >= cfg.min_episodes else "n/a"
     why = ss.reason
@@ -585,10 +605,14 @@ def stickslip_evidence(ss: StickSlipResult, *, oscillating: bool, period: float,
         # under sinusoidal loads).
         says = "n/a"
         why += "; but PV's half cycles are sinusoidal, not ramps: the holds are crests of the slope"
+    if says == "stiction" and _tracking(hold_offset, cfg):
+        says = "n/a"
+        why += _TRACKING_NOTE.format(hold_offset)
     return _vote("stickslip", says, ss.count, cfg.min_episodes, 1.0, why)
 
 
-def stickslip_ramp_evidence(ss: StickSlipResult, *, sine_pv: bool, cfg: DiagnoseConfig) -> Evidence | None:
+def stickslip_ramp_evidence(ss: StickSlipResult, *, sine_pv: bool, cfg: DiagnoseConfig,
+                            hold_offset: float = float("nan")) -> Evidence | None:
     """A long, clean ramp of OP with PV frozen, then a jump the way OP pushed:
     the ISA ramp test (thesis 3.5.2) read off the record. None without one.
 
@@ -604,9 +628,12 @@ def stickslip_ramp_evidence(ss: StickSlipResult, *, sine_pv: bool, cfg: Diagnose
         return None
     # the first of the longest ramps (argmax returns the first maximum)
     longest = ss.episodes[int(np.argmax(np.where(ramp, length, -1)))]
-    return _vote("stickslip_ramp", "stiction", abs(longest.op_travel), cfg.ramp_travel, cfg.direct_weight,
-                 f"OP ramped {longest.op_travel:+.3g} % over {longest.stop - longest.start + 1} "
-                 f"samples while PV held, then PV jumped {longest.pv_jump:+.3g}")
+    why = (f"OP ramped {longest.op_travel:+.3g} % over {longest.stop - longest.start + 1} "
+           f"samples while PV held, then PV jumped {longest.pv_jump:+.3g}")
+    if _tracking(hold_offset, cfg):
+        return _vote("stickslip_ramp", "n/a", abs(longest.op_travel), cfg.ramp_travel, cfg.direct_weight,
+                     why + _TRACKING_NOTE.format(hold_offset))
+    return _vote("stickslip_ramp", "stiction", abs(longest.op_travel), cfg.ramp_travel, cfg.direct_weight, why)
 
 
 def sp_step_evidence(d: Discrimination, cfg: DiagnoseConfig) -> Evidence:

@@ -172,6 +172,28 @@ class StickSlipResult:
         travel = np.fromiter((ep.op_travel for ep in self.episodes), dtype=float, count=n)
         return start, stop, travel
 
+    def hold_offset(self, error: np.ndarray) -> float:
+        """The largest |median control error| over the episodes' stuck phases,
+        in PV noise standard deviations (NaN without episodes or noise).
+
+        A valve stuck through its band holds PV away from SP: the control error
+        is what winds OP up through the band, and after a slip PV overshoots
+        and sticks off SP. Holds with PV at SP within its noise while OP ramps
+        are the controller following a drifting load with a moving valve (the
+        loop in control keeps PV at SP), not a stuck one (issue 17, c_drift).
+
+        Parameters
+        ----------
+        error : ndarray
+            SP - PV, same samples as the episodes' indices (``scale`` 1 only:
+            block-mean episodes index the blocks).
+        """
+        if not self.episodes or not (self.pv_noise > 0) or self.scale != 1:
+            return float("nan")
+        start, stop, _ = self.columns
+        med = [abs(float(np.median(error[a:b + 1]))) for a, b in zip(start, stop, strict=True)]
+        return float(max(med)) / self.pv_noise
+
 
 @numba.njit(cache=True)
 def _hold_runs(x, band, min_len):  # pragma: no cover - compiled

@@ -154,6 +154,28 @@ def test_level_loop_with_sinusoidal_pv_has_no_holds():
     assert stickslip_ramp_evidence(long, sine_pv=True, cfg=CFG) is None
 
 
+def test_holds_with_pv_at_setpoint_are_a_loop_tracking_a_load():
+    # issue 17 (c_drift): OP ramps while PV sits at SP within its noise = the
+    # controller following a drifting load; a stuck valve holds PV off SP.
+    rng = np.random.default_rng(7)
+    long = ss((ep(10, 400), ep(1000, 400), ep(3000, 400)))  # pv_noise 0.01
+    at_sp = 0.01 * rng.standard_normal(10000)
+    off_sp = at_sp.copy()
+    off_sp[1000:1400] += 0.3  # the second hold stuck 30 noise sd off SP
+    tracking, stuck = long.hold_offset(at_sp), long.hold_offset(off_sp)
+    assert tracking < 1.0 < 20.0 < stuck
+    kw = dict(oscillating=False, period=float("nan"), n=10000, sine_pv=False, cfg=CFG)
+    r = stickslip_evidence(long, hold_offset=tracking, **kw)
+    assert r.says == "n/a" and "at SP" in r.reason
+    assert stickslip_evidence(long, hold_offset=stuck, **kw).says == "stiction"
+    ramp = stickslip_ramp_evidence(long, sine_pv=False, cfg=CFG, hold_offset=tracking)
+    assert ramp is not None and ramp.says == "n/a"
+    ramp = stickslip_ramp_evidence(long, sine_pv=False, cfg=CFG, hold_offset=stuck)
+    assert ramp is not None and ramp.says == "stiction"
+    # not read on block means (the episodes index the blocks) nor without episodes
+    assert np.isnan(ss(long.episodes, scale=4).hold_offset(at_sp)) and np.isnan(ss().hold_offset(at_sp))
+
+
 def test_a_long_clean_ramp_is_read_as_an_isa_ramp_test():
     r = stickslip_ramp_evidence(ss((ep(10, 20), ep(100, 80, travel=-3.0))), sine_pv=False, cfg=CFG)
     assert r is not None and (r.test, r.says, r.weight, r.value) == ("stickslip_ramp", "stiction", 2.0, 3.0)
