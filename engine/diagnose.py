@@ -944,8 +944,13 @@ def _rebuilt(t: _Tests, loop: Loop, quality: QualityReport | None, mc: ModelChec
     ev = _evidence(t, loop.n, integrating, quality, cfg)
     slip = evi.model_slip_evidence(mc, ctrl_phase=t.ctrl_phase, cfg=cfg) if mc is not None else None
     wrow = evi.model_witness_evidence(witness, cfg) if witness is not None else None
-    return tuple(evi.silence_linear(ev + [x for x in (slip, wrow, _valve_stuck(t, op, pv, cfg, []))
-                                          if x is not None]))
+    ev = evi.silence_linear(ev + [x for x in (slip, wrow, _valve_stuck(t, op, pv, cfg, [])) if x is not None])
+    return tuple(evi.silence_witnessed(ev, nrmse_stiction=_witness_nrmse(witness), cfg=cfg))
+
+
+def _witness_nrmse(witness: disc.ModelWitness | None) -> float:
+    """The witness's stiction model's validation NRMSE (NaN without one)."""
+    return float(witness.nrmse_stiction) if witness is not None else float("nan")
 
 
 def _unusable(loop: Loop, quality: QualityReport | None, op: np.ndarray, pv: np.ndarray, n_finite: int,
@@ -1068,7 +1073,7 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None, *, controller: PI
         S, S_source, hf = float(witness.S), "identification", witness.fit
     wrow = evi.model_witness_evidence(witness, cfg) if witness is not None else None
     ev += [x for x in (slip, wrow, _valve_stuck(t, op, pv, cfg, warnings)) if x is not None]
-    ev = evi.silence_linear(ev)
+    ev = evi.silence_witnessed(evi.silence_linear(ev), nrmse_stiction=_witness_nrmse(witness), cfg=cfg)
 
     state = LoopState(t.oscillating, t.pv_frozen, t.swing, failures.get("oscillation", ""))
     dec = decide(tuple(ev), cfg, state)

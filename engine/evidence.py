@@ -121,6 +121,10 @@ class DiagnoseConfig:
         (:meth:`engine.stickslip.StickSlipResult.hold_offset`) are the
         controller tracking a load, and the stick-slip rows say n/a (issue 17:
         healthy drifting loops).
+    witness_explains_nrmse : float
+        A model witness saying stiction whose stiction model predicts the
+        validation PV to this NRMSE (R^2 >= 0.51) confirms a triangular PV
+        cycle is no sinusoid (:func:`silence_witnessed`).
     max_saturation : float
         Where OP sits at a limit for at least this share of the record, the
         shape tests' stiction votes are silenced (8450d52: the clipping is a
@@ -330,6 +334,7 @@ class DiagnoseConfig:
     min_coverage: float = 0.05
     min_stuck_share: float = 0.05
     tracking_hold_sigmas: float = 3.0
+    witness_explains_nrmse: float = 0.7
     max_saturation: float = 0.15
     model_slip_vote: str = "gated"
     model_slip_min_gain: float = 0.15
@@ -747,6 +752,35 @@ def silence_symmetric(evidence: list[Evidence], *, ctrl_phase: float = float("na
     note = "; but " + " and ".join(why) + ": this reading claims a sinusoid the data refute"
     return [replace(x, says="n/a", reason=x.reason + note)
             if x.test in tests and x.says == "no_stiction" else x for x in evidence]
+
+
+def silence_witnessed(evidence: list[Evidence], *, nrmse_stiction: float, cfg: DiagnoseConfig) -> list[Evidence]:
+    """The "no_stiction" votes that claim a sinusoid (:data:`SINE_CLAIMS`) set to
+    n/a where PV's half cycles fit a triangle or relay better than a sine
+    (``curve_fit_index`` says stiction) and the model witness, an independent
+    reading, finds a stiction valve that predicts held-out PV (its validation
+    NRMSE at most ``cfg.witness_explains_nrmse``).
+
+    Notes
+    -----
+    Behind an integrating or lag-dominant process a sticky valve makes a
+    half-wave-symmetric triangle: the error's area ratio 1, a zero bispectrum,
+    an even OP-PV cross-correlation (:func:`silence_symmetric`), all read as
+    "a sinusoid, so linear". A Hammerstein model whose valve holds through S
+    and that predicts most of the held-out PV (Jelali 2008; Choudhury et al.
+    2008) shows the cycle comes through a nonlinear valve, which those
+    readings' linear sinusoid cannot be. Where the stiction model predicts
+    held-out PV no better than its mean (an external load drives PV, e.g. a
+    narrow-band load on a healthy loop) it shows nothing and nothing is silenced.
+    """
+    says = {x.test: x.says for x in evidence}
+    if not (says.get("curve_fit_index") == "stiction" and says.get("model_witness") == "stiction"
+            and np.isfinite(nrmse_stiction) and nrmse_stiction <= cfg.witness_explains_nrmse):
+        return evidence
+    note = (f"; but PV's half cycles are triangles or relays and a stiction valve predicts held-out PV "
+            f"(validation NRMSE {nrmse_stiction:.2f}): this reading claims a sinusoid the data refute")
+    return [replace(x, says="n/a", reason=x.reason + note)
+            if x.test in SINE_CLAIMS and x.says == "no_stiction" else x for x in evidence]
 
 
 def linear_relation_evidence(d: Discrimination, cfg: DiagnoseConfig) -> Evidence:

@@ -22,6 +22,7 @@ from engine.evidence import (
     model_slip_evidence,
     silence_saturated,
     silence_symmetric,
+    silence_witnessed,
     sp_step_evidence,
     stickslip_evidence,
     stickslip_mv_evidence,
@@ -174,6 +175,24 @@ def test_holds_with_pv_at_setpoint_are_a_loop_tracking_a_load():
     assert ramp is not None and ramp.says == "stiction"
     # not read on block means (the episodes index the blocks) nor without episodes
     assert np.isnan(ss(long.episodes, scale=4).hold_offset(at_sp)) and np.isnan(ss().hold_offset(at_sp))
+
+
+def test_a_triangle_pv_with_a_predictive_stiction_model_refutes_the_sine_readings():
+    # issue 17: behind an integrator a sticky valve makes a symmetric triangle
+    # (area ratio 1, zero bispectrum); a stiction valve predicting held-out PV
+    # shows the cycle is not the linear sinusoid those readings claim
+    def row(test: str, says: str) -> Evidence:
+        return Evidence(test, 0.0, 0.0, says, 1.0, test)
+
+    rows = [row("curve_fit_index", "stiction"), row("model_witness", "stiction"),
+            row("area_ratio", "no_stiction"), row("bicoherence", "no_stiction"), row("linear_relation", "no_stiction")]
+    out = {x.test: x.says for x in silence_witnessed(rows, nrmse_stiction=0.3, cfg=CFG)}
+    assert out["area_ratio"] == out["bicoherence"] == "n/a" and out["linear_relation"] == "no_stiction"
+    # a stiction model no better than PV's mean (an external load drives PV) shows nothing
+    assert silence_witnessed(rows, nrmse_stiction=1.0, cfg=CFG) == rows
+    # nor without the triangle
+    plain = [row("curve_fit_index", "n/a")] + rows[1:]
+    assert silence_witnessed(plain, nrmse_stiction=0.3, cfg=CFG) == plain
 
 
 def test_a_long_clean_ramp_is_read_as_an_isa_ramp_test():
