@@ -622,7 +622,8 @@ def stickslip_ramp_evidence(ss: StickSlipResult, *, sine_pv: bool, cfg: Diagnose
     the ISA ramp test (thesis 3.5.2) read off the record. None without one.
 
     Read on the samples themselves only: on block means a slow swing's crest
-    can pass for a frozen PV.
+    can pass for a frozen PV. n/a where every hold has PV at SP
+    (``hold_offset`` under ``cfg.tracking_hold_sigmas``, :func:`stickslip_evidence`).
     """
     if sine_pv or ss.scale != 1:
         return None
