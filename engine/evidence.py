@@ -772,11 +772,14 @@ def silence_witnessed(evidence: list[Evidence], *, nrmse_stiction: float, cfg: D
     2008) shows the cycle comes through a nonlinear valve, which those
     readings' linear sinusoid cannot be. Where the stiction model predicts
     held-out PV no better than its mean (an external load drives PV, e.g. a
-    narrow-band load on a healthy loop) it shows nothing and nothing is silenced.
+    narrow-band load on a healthy loop) it shows nothing and nothing is silenced;
+    nor where the measured valve position is seen following OP without a hold
+    (``stickslip_mv`` says no): the valve the model posits is measured moving.
     """
     says = {x.test: x.says for x in evidence}
     if not (says.get("curve_fit_index") == "stiction" and says.get("model_witness") == "stiction"
-            and np.isfinite(nrmse_stiction) and nrmse_stiction <= cfg.witness_explains_nrmse):
+            and np.isfinite(nrmse_stiction) and nrmse_stiction <= cfg.witness_explains_nrmse
+            and says.get("stickslip_mv") != "no_stiction"):
         return evidence
     note = (f"; but PV's half cycles are triangles or relays and a stiction valve predicts held-out PV "
             f"(validation NRMSE {nrmse_stiction:.2f}): this reading claims a sinusoid the data refute")

@@ -190,6 +190,9 @@ def test_a_triangle_pv_with_a_predictive_stiction_model_refutes_the_sine_reading
     assert out["area_ratio"] == out["bicoherence"] == "n/a" and out["linear_relation"] == "no_stiction"
     # a stiction model no better than PV's mean (an external load drives PV) shows nothing
     assert silence_witnessed(rows, nrmse_stiction=1.0, cfg=CFG) == rows
+    # nor where the measured valve position follows OP without a hold
+    seen = rows + [row("stickslip_mv", "no_stiction")]
+    assert silence_witnessed(seen, nrmse_stiction=0.3, cfg=CFG) == seen
     # nor without the triangle
     plain = [row("curve_fit_index", "n/a")] + rows[1:]
     assert silence_witnessed(plain, nrmse_stiction=0.3, cfg=CFG) == plain
