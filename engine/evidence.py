@@ -120,7 +120,9 @@ class DiagnoseConfig:
         all with PV at SP within this many of PV's noise standard deviations
         (:meth:`engine.stickslip.StickSlipResult.hold_offset`) are the
         controller tracking a load, and the stick-slip rows say n/a (issue 17:
-        healthy drifting loops).
+        healthy drifting loops; measured on the development offsets
+        11000-13000: healthy c_drift holds 1.5-2.7, sticky loops' holds
+        mostly > 10, a few sticky "control" loops 1-2.6 that other rows find).
     witness_explains_nrmse : float
         A model witness saying stiction whose stiction model predicts the
         validation PV to this NRMSE (R^2 >= 0.51) confirms a triangular PV
@@ -775,6 +777,10 @@ def silence_witnessed(evidence: list[Evidence], *, nrmse_stiction: float, cfg: D
     narrow-band load on a healthy loop) it shows nothing and nothing is silenced;
     nor where the measured valve position is seen following OP without a hold
     (``stickslip_mv`` says no): the valve the model posits is measured moving.
+    Measured on the test family's development offsets 11000, 12000 and 13000
+    (with the tracking gate of :func:`stickslip_evidence`; bench/missed_sticky.py):
+    sticky loops called stiction 584 -> 594 of 786 (integrating 58 -> 66 of
+    120), false alarms 12 -> 9 of 294, inconclusive 114 -> 109 of 1080.
     """
     says = {x.test: x.says for x in evidence}
     if not (says.get("curve_fit_index") == "stiction" and says.get("model_witness") == "stiction"
