@@ -779,7 +779,7 @@ def silence_witnessed(evidence: list[Evidence], *, nrmse_stiction: float, cfg: D
     (``stickslip_mv`` says no): the valve the model posits is measured moving.
     Measured on the test family's development offsets 11000, 12000 and 13000
     (with the tracking gate of :func:`stickslip_evidence`; bench/missed_sticky.py):
-    sticky loops called stiction 584 -> 594 of 786 (integrating 58 -> 66 of
+    sticky loops called stiction 578 -> 589 of 786 (integrating 58 -> 66 of
     120), false alarms 12 -> 9 of 294, inconclusive 114 -> 109 of 1080.
     """
     says = {x.test: x.says for x in evidence}
