@@ -115,6 +115,18 @@ class DiagnoseConfig:
         their stuck phases cover at least this share of the record (75176bf,
         measured: >= 35 % for simulated single slips and stuck-then-slip loops,
         0.9 % for the chance holds of ISDB PAP7, an external disturbance).
+    tracking_hold_sigmas : float
+        In a loop that does not oscillate and records SP, two or more holds
+        all with PV at SP within this many of PV's noise standard deviations
+        (:meth:`engine.stickslip.StickSlipResult.hold_offset`) are the
+        controller tracking a load, and the stick-slip rows say n/a (issue 17:
+        healthy drifting loops; measured on the development offsets
+        11000-13000: healthy c_drift holds 1.5-2.7, sticky loops' holds
+        mostly > 10, a few sticky "control" loops 1-2.6 that other rows find).
+    witness_explains_nrmse : float
+        A model witness saying stiction whose stiction model predicts the
+        validation PV to this NRMSE (R^2 >= 0.51) confirms a triangular PV
+        cycle is no sinusoid (:func:`silence_witnessed`).
     max_saturation : float
         Where OP sits at a limit for at least this share of the record, the
         shape tests' stiction votes are silenced (8450d52: the clipping is a
@@ -323,6 +335,8 @@ class DiagnoseConfig:
     min_episodes: int = 2
     min_coverage: float = 0.05
     min_stuck_share: float = 0.05
+    tracking_hold_sigmas: float = 3.0
+    witness_explains_nrmse: float = 0.7
     max_saturation: float = 0.15
     model_slip_vote: str = "gated"
     model_slip_min_gain: float = 0.15
@@ -539,8 +553,18 @@ def _stuck_samples(episodes: Iterable[Episode]) -> int:
     return sum(ep.stop - ep.start + 1 for ep in episodes)
 
 
+def _tracking(hold_offset: float, cfg: DiagnoseConfig) -> bool:
+    """Every hold sits at SP within ``cfg.tracking_hold_sigmas`` of PV's noise:
+    the controller following a load, not a valve holding PV off SP."""
+    return bool(np.isfinite(hold_offset) and hold_offset < cfg.tracking_hold_sigmas)
+
+
+_TRACKING_NOTE = ("; but in every hold PV sits at SP within its noise (largest |median SP - PV| {:.2g} noise sd): "
+                  "the controller following a drifting load with a moving valve, not a valve stuck off SP")
+
+
 def stickslip_evidence(ss: StickSlipResult, *, oscillating: bool, period: float, n: int,
-                       sine_pv: bool, cfg: DiagnoseConfig) -> Evidence:
+                       sine_pv: bool, cfg: DiagnoseConfig, hold_offset: float = float("nan")) -> Evidence:
     """Stuck-then-slip episodes on PV: ``min_episodes`` or more say stiction
     unless the coverage gates call them chance holds.
 
@@ -556,6 +580,9 @@ def stickslip_evidence(ss: StickSlipResult, *, oscillating: bool, period: float,
         A level loop whose PV half cycles are sinusoidal (level_curve_fit says
         no_stiction): the "holds" of dPV/dt are the crests of a sinusoidal slope.
     cfg : DiagnoseConfig
+    hold_offset : float
+        :meth:`engine.stickslip.StickSlipResult.hold_offset` (NaN: not read):
+        below ``cfg.tracking_hold_sigmas`` every hold has PV at SP.
     """
     says = "stiction" if ss.count >= cfg.min_episodes else "n/a"
     why = ss.reason
@@ -585,15 +612,20 @@ def stickslip_evidence(ss: StickSlipResult, *, oscillating: bool, period: float,
         # under sinusoidal loads).
         says = "n/a"
         why += "; but PV's half cycles are sinusoidal, not ramps: the holds are crests of the slope"
+    if says == "stiction" and _tracking(hold_offset, cfg):
+        says = "n/a"
+        why += _TRACKING_NOTE.format(hold_offset)
     return _vote("stickslip", says, ss.count, cfg.min_episodes, 1.0, why)
 
 
-def stickslip_ramp_evidence(ss: StickSlipResult, *, sine_pv: bool, cfg: DiagnoseConfig) -> Evidence | None:
+def stickslip_ramp_evidence(ss: StickSlipResult, *, sine_pv: bool, cfg: DiagnoseConfig,
+                            hold_offset: float = float("nan")) -> Evidence | None:
     """A long, clean ramp of OP with PV frozen, then a jump the way OP pushed:
     the ISA ramp test (thesis 3.5.2) read off the record. None without one.
 
     Read on the samples themselves only: on block means a slow swing's crest
-    can pass for a frozen PV.
+    can pass for a frozen PV. n/a where every hold has PV at SP
+    (``hold_offset`` under ``cfg.tracking_hold_sigmas``, :func:`stickslip_evidence`).
     """
     if sine_pv or ss.scale != 1:
         return None
@@ -604,9 +636,12 @@ def stickslip_ramp_evidence(ss: StickSlipResult, *, sine_pv: bool, cfg: Diagnose
         return None
     # the first of the longest ramps (argmax returns the first maximum)
     longest = ss.episodes[int(np.argmax(np.where(ramp, length, -1)))]
-    return _vote("stickslip_ramp", "stiction", abs(longest.op_travel), cfg.ramp_travel, cfg.direct_weight,
-                 f"OP ramped {longest.op_travel:+.3g} % over {longest.stop - longest.start + 1} "
-                 f"samples while PV held, then PV jumped {longest.pv_jump:+.3g}")
+    why = (f"OP ramped {longest.op_travel:+.3g} % over {longest.stop - longest.start + 1} "
+           f"samples while PV held, then PV jumped {longest.pv_jump:+.3g}")
+    if _tracking(hold_offset, cfg):
+        return _vote("stickslip_ramp", "n/a", abs(longest.op_travel), cfg.ramp_travel, cfg.direct_weight,
+                     why + _TRACKING_NOTE.format(hold_offset))
+    return _vote("stickslip_ramp", "stiction", abs(longest.op_travel), cfg.ramp_travel, cfg.direct_weight, why)
 
 
 def sp_step_evidence(d: Discrimination, cfg: DiagnoseConfig) -> Evidence:
@@ -720,6 +755,42 @@ def silence_symmetric(evidence: list[Evidence], *, ctrl_phase: float = float("na
     note = "; but " + " and ".join(why) + ": this reading claims a sinusoid the data refute"
     return [replace(x, says="n/a", reason=x.reason + note)
             if x.test in tests and x.says == "no_stiction" else x for x in evidence]
+
+
+def silence_witnessed(evidence: list[Evidence], *, nrmse_stiction: float, cfg: DiagnoseConfig) -> list[Evidence]:
+    """The "no_stiction" votes that claim a sinusoid (:data:`SINE_CLAIMS`) set to
+    n/a where PV's half cycles fit a triangle or relay better than a sine
+    (``curve_fit_index`` says stiction) and the model witness, an independent
+    reading, finds a stiction valve that predicts held-out PV (its validation
+    NRMSE at most ``cfg.witness_explains_nrmse``).
+
+    Notes
+    -----
+    Behind an integrating or lag-dominant process a sticky valve makes a
+    half-wave-symmetric triangle: the error's area ratio 1, a zero bispectrum,
+    an even OP-PV cross-correlation (:func:`silence_symmetric`), all read as
+    "a sinusoid, so linear". A Hammerstein model whose valve holds through S
+    and that predicts most of the held-out PV (Jelali 2008; Choudhury et al.
+    2008) shows the cycle comes through a nonlinear valve, which those
+    readings' linear sinusoid cannot be. Where the stiction model predicts
+    held-out PV no better than its mean (an external load drives PV, e.g. a
+    narrow-band load on a healthy loop) it shows nothing and nothing is silenced;
+    nor where the measured valve position is seen following OP without a hold
+    (``stickslip_mv`` says no): the valve the model posits is measured moving.
+    Measured on the test family's development offsets 11000, 12000 and 13000
+    (with the tracking gate of :func:`stickslip_evidence`; bench/missed_sticky.py):
+    sticky loops called stiction 578 -> 589 of 786 (integrating 58 -> 66 of
+    120), false alarms 12 -> 9 of 294, inconclusive 114 -> 109 of 1080.
+    """
+    says = {x.test: x.says for x in evidence}
+    if not (says.get("curve_fit_index") == "stiction" and says.get("model_witness") == "stiction"
+            and np.isfinite(nrmse_stiction) and nrmse_stiction <= cfg.witness_explains_nrmse
+            and says.get("stickslip_mv") != "no_stiction"):
+        return evidence
+    note = (f"; but PV's half cycles are triangles or relays and a stiction valve predicts held-out PV "
+            f"(validation NRMSE {nrmse_stiction:.2f}): this reading claims a sinusoid the data refute")
+    return [replace(x, says="n/a", reason=x.reason + note)
+            if x.test in SINE_CLAIMS and x.says == "no_stiction" else x for x in evidence]
 
 
 def linear_relation_evidence(d: Discrimination, cfg: DiagnoseConfig) -> Evidence:

@@ -22,6 +22,7 @@ from engine.evidence import (
     model_slip_evidence,
     silence_saturated,
     silence_symmetric,
+    silence_witnessed,
     sp_step_evidence,
     stickslip_evidence,
     stickslip_mv_evidence,
@@ -152,6 +153,49 @@ def test_level_loop_with_sinusoidal_pv_has_no_holds():
     r = stickslip_evidence(long, oscillating=False, period=float("nan"), n=10000, sine_pv=True, cfg=CFG)
     assert r.says == "n/a" and "sinusoidal" in r.reason
     assert stickslip_ramp_evidence(long, sine_pv=True, cfg=CFG) is None
+
+
+def test_holds_with_pv_at_setpoint_are_a_loop_tracking_a_load():
+    # issue 17 (c_drift): OP ramps while PV sits at SP within its noise = the
+    # controller following a drifting load; a stuck valve holds PV off SP.
+    rng = np.random.default_rng(7)
+    long = ss((ep(10, 400), ep(1000, 400), ep(3000, 400)))  # pv_noise 0.01
+    at_sp = 0.01 * rng.standard_normal(10000)
+    off_sp = at_sp.copy()
+    off_sp[1000:1400] += 0.3  # the second hold stuck 30 noise sd off SP
+    tracking, stuck = long.hold_offset(at_sp), long.hold_offset(off_sp)
+    assert tracking < 1.0 < 20.0 < stuck
+    kw = dict(oscillating=False, period=float("nan"), n=10000, sine_pv=False, cfg=CFG)
+    r = stickslip_evidence(long, hold_offset=tracking, **kw)
+    assert r.says == "n/a" and "at SP" in r.reason
+    assert stickslip_evidence(long, hold_offset=stuck, **kw).says == "stiction"
+    ramp = stickslip_ramp_evidence(long, sine_pv=False, cfg=CFG, hold_offset=tracking)
+    assert ramp is not None and ramp.says == "n/a"
+    ramp = stickslip_ramp_evidence(long, sine_pv=False, cfg=CFG, hold_offset=stuck)
+    assert ramp is not None and ramp.says == "stiction"
+    # not read on block means (the episodes index the blocks) nor without episodes
+    assert np.isnan(ss(long.episodes, scale=4).hold_offset(at_sp)) and np.isnan(ss().hold_offset(at_sp))
+
+
+def test_a_triangle_pv_with_a_predictive_stiction_model_refutes_the_sine_readings():
+    # issue 17: behind an integrator a sticky valve makes a symmetric triangle
+    # (area ratio 1, zero bispectrum); a stiction valve predicting held-out PV
+    # shows the cycle is not the linear sinusoid those readings claim
+    def row(test: str, says: str) -> Evidence:
+        return Evidence(test, 0.0, 0.0, says, 1.0, test)
+
+    rows = [row("curve_fit_index", "stiction"), row("model_witness", "stiction"),
+            row("area_ratio", "no_stiction"), row("bicoherence", "no_stiction"), row("linear_relation", "no_stiction")]
+    out = {x.test: x.says for x in silence_witnessed(rows, nrmse_stiction=0.3, cfg=CFG)}
+    assert out["area_ratio"] == out["bicoherence"] == "n/a" and out["linear_relation"] == "no_stiction"
+    # a stiction model no better than PV's mean (an external load drives PV) shows nothing
+    assert silence_witnessed(rows, nrmse_stiction=1.0, cfg=CFG) == rows
+    # nor where the measured valve position follows OP without a hold
+    seen = rows + [row("stickslip_mv", "no_stiction")]
+    assert silence_witnessed(seen, nrmse_stiction=0.3, cfg=CFG) == seen
+    # nor without the triangle
+    plain = [row("curve_fit_index", "n/a")] + rows[1:]
+    assert silence_witnessed(plain, nrmse_stiction=0.3, cfg=CFG) == plain
 
 
 def test_a_long_clean_ramp_is_read_as_an_isa_ramp_test():
