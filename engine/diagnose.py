@@ -790,7 +790,12 @@ def _refine_size(loop: Loop, op: np.ndarray, pv: np.ndarray, S: float, S_source:
     S_id, J_id = float(hf.S), float(hf.J)
     # the J ~ 0 minimum was reached from the ellipse's narrow seed; from the
     # OP travel to PV's reversals the fit's S holds there too (refine_min_j_ratio)
-    slipped = J_id >= cfg.refine_min_j_ratio * S_id or S_source == "pv_reversals"
+    # From the stuck phases' travel the fit's S holds at J ~ 0 too: PV's flat
+    # phase starts only once the process has settled after the valve stuck,
+    # so the OP travel it spans reads the band short (development offsets
+    # 12000/13000 without MV: median -28 %; the identification's S within
+    # 15 % on 43 of 64 loops against 18)
+    slipped = J_id >= cfg.refine_min_j_ratio * S_id or S_source in ("pv_reversals", "stickslip")
     if gap_free and np.isfinite(S_id) and S_id > 0 and slipped:
         # The fundamental-only ellipse reads a sharp PV-OP parallelogram
         # narrow (20-35 % short on slow self-regulating loops); the valve
@@ -1069,6 +1074,13 @@ def diagnose(loop: Loop, config: DiagnoseConfig | None = None, *, controller: PI
     dec = decide(tuple(ev), cfg, state)
     margin = marginal(tuple(ev), cfg, state,
                       rebuild=lambda c: _rebuilt(t, loop, quality, mc, witness, op, pv, cfg, c))
+    if dec.verdict == "stiction" and not (np.isfinite(S) and S > 0) and not t.pv_frozen:
+        # a sticky verdict with no band measured (no cycle for the ellipse, no
+        # episodes, a model check seeded with none): the identification's
+        # blind S grid (a share of OP's range, Jelali 2008) on the fit part
+        hf_b = _run(failures, "identification", identify_hammerstein, op, pv, loop.ts, split=split)
+        if hf_b is not None and np.isfinite(hf_b.S) and hf_b.S > 0:
+            S, S_source, hf = float(hf_b.S), "identification", hf_b
     J, J_source, comp = _advice(loop, op, pv, dec.verdict == "stiction", S, hf, mc, t.pv_frozen, cfg, split, failures,
                                 controller, vf, t.osc)
     cause = STUCK_CAUSE if t.pv_frozen else _cause(dec.verdict, t.oscillating, mc, t.ctrl_phase, cfg)
