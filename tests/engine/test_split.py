@@ -222,7 +222,8 @@ def test_diagnose_fits_nothing_on_the_test_part(case):
         else:
             assert fa[k] == fb[k], k
     # the path the case is for was taken
-    # (with the valve position given, S is read off OP and MV at its reversals)
-    expected = {"stickslip": ("stickslip",), "stickslip_mv": ("mv_reversals",)}
+    # (with the valve position given, S is read off OP and MV at its reversals;
+    # without it the stuck phases seed the identification, which measures the band)
+    expected = {"stickslip": ("identification",), "stickslip_mv": ("mv_reversals",)}
     assert np.isfinite(a.S) and a.S_source in expected.get(cause, ("ellipse_cluster", "identification"))
     assert a.model_check.baseline.nrmse != b.model_check.baseline.nrmse
