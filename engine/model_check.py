@@ -4,7 +4,9 @@ CONTRACT section 4. The **baseline** is the two-parameter Choudhury stiction
 model (thesis 3.4.2, engine.valves' kernel) with S from quantification and
 J = 0, driven by the measured OP, followed by a first-order-plus-dead-time
 process fitted by least squares (two numerator taps of one sign: a
-fractional dead time, never a differentiator). The record is split once
+fractional dead time, never a differentiator); with ``baseline_valve`` (off
+by default) the baseline takes S re-tuned on the fit part where that predicts
+the validation part better (:func:`_baseline`). The record is split once
 (:func:`engine.split.make_split`, made by ``engine.diagnose``): every
 parameter (S, J, the process, the lattice, the archive kind, the period, a
 load's frequency) is estimated on the fit part, every choice (which cause,
@@ -306,6 +308,25 @@ class ModelCheckConfig:
         300000-300159: four quantized loops with one value over the
         validation part read baseline NRMSE 6e7-1e14 (RMS over a rounding-sized
         std) and two of them named integrating_process on residuals of 1e-7.
+    baseline_valve, baseline_kernels : bool, tuple of int
+        The baseline's valve re-identified on the fit part (:func:`_baseline`):
+        the prior band times ``band_factors`` (no prior: OP's swing times
+        ``structure_blind_bands``) on these friction models (Choudhury's alone),
+        kept where it predicts the validation part better than the prior band.
+        Off (False) by default: development, class h offsets 12000/13000 (the
+        loops diagnose checks, 145/141), it lowers the baseline's validation
+        NRMSE (median 0.65/0.73 -> 0.48/0.54, above 1 on 35/36 -> 20/25 loops)
+        but names the hidden cause on 28/27 -> 33/26 loops only, and on 6 of
+        tests/engine/test_model_check*.py's cases the re-tuned band absorbs
+        the hidden effect (slip jump, integrator, characteristic) or leaves a
+        band given 15 % low a finding.
+    max_explained_nrmse : float
+        An extension kept by the gate (not on the archive detector's evidence)
+        must predict the validation part with NRMSE at most this (1.0): a
+        model that misses it by more than PV's own spread explains nothing
+        there, and its "gain" is a refit's swing (development, offset 13000: a
+        control whose validation PV barely moved got slip_jump at validation
+        NRMSE 2.6, test gain -35).
     """
 
     fit_fraction: float = 0.7
@@ -366,6 +387,9 @@ class ModelCheckConfig:
     quant_sigma_grid: tuple[float, ...] = (0.0, 0.1, 0.2, 0.3, 0.5, 0.75)
     evidenced_min_gain: float = 0.05
     still_pv_rel: float = 1e-9
+    baseline_valve: bool = False
+    max_explained_nrmse: float = 1.0
+    baseline_kernels: tuple[int, ...] = (KERNEL_CHOUDHURY,)
 
     def __post_init__(self) -> None:
         if not 0.3 <= self.fit_fraction <= 0.9:
@@ -1258,7 +1282,7 @@ def _keep(before: _Fitted, after: _Fitted, cause: str, data: _Data, *, evidenced
     gain = 1 - a / b
     if evidenced:
         return gain >= data.cfg.evidenced_min_gain
-    if gain < data.cfg.min_gain:
+    if gain < data.cfg.min_gain or a > data.cfg.max_explained_nrmse:
         return False
     n_eff = _n_eff(data.split.validation_of(data.pv - before.sim), data.cfg)
     dbic = n_eff * 2 * np.log(a / b) + _EXTRA_PARAMS[cause] * np.log(n_eff)
@@ -1287,6 +1311,40 @@ def _band_reference(cur: _Fitted, data: _Data, cfg: ModelCheckConfig) -> _Fitted
     alt = _best_of([alt.spec] + [replace(cur.spec, S=float(x)) for x in fine], data) or alt
     full = _fit(alt.spec, data, search="full")
     return full if full.nrmse_val < cur.nrmse_val else cur
+
+
+def _baseline(contract: _Fitted, data: _Data, cfg: ModelCheckConfig) -> _Fitted:
+    """The baseline's valve re-identified on the fit part where the prior band's simulation misses the data.
+
+    The prior band (quantification's S; 0 where diagnose found none) is a
+    prior, and without a valve position it is often far off on a Kano or He
+    valve: the contract baseline's linear part then absorbs the valve's error
+    (a lag of thousands of seconds, a dead time of half the period) and no
+    single extension can gain on it. The friction models
+    ``structure_kernels`` at the prior times ``band_factors`` (or, with no
+    prior, OP's 5-95 percentile swing times ``structure_blind_bands``) are
+    compared on the fit part's RSS with the contract baseline's linear part
+    fixed, the best refined as in :func:`_band_reference` and refitted in full;
+    it replaces the contract baseline only where it predicts the validation
+    part better (the test part never chooses).
+    """
+    S = contract.spec.S
+    if S > 0:
+        bands = [S] + [S * f for f in cfg.band_factors]
+    else:
+        lo, hi = np.nanpercentile(data.op[: data.n_fit], list(cfg.operating_percentiles))
+        bands = [0.0] + [float(hi - lo) * f for f in cfg.structure_blind_bands]
+    cands = [replace(contract.spec, S=float(b), kid=k) for k in cfg.baseline_kernels for b in bands
+             if not (b == S and k == contract.spec.kid)]
+    alt = _best_of(cands, data)
+    if alt is None or alt.rss_fit >= contract.rss_fit:
+        return contract
+    if alt.spec.S > 0:
+        step, k = cfg.band_fine
+        fine = [alt.spec.S * (1 + step * i) for i in range(-k, k + 1) if i]
+        alt = _best_of([alt.spec] + [replace(alt.spec, S=float(x)) for x in fine], data) or alt
+    full = _fit(alt.spec, data, search="full")
+    return full if full.nrmse_val < contract.nrmse_val else contract
 
 
 # --------------------------------------------------------------------------- what stays unexplained
@@ -1447,7 +1505,8 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None,
     if ctx.archive.compressed:
         data.set_archive(ctx.archive.kind, ArchiveConfig())
 
-    base = _fit(_Spec(S=float(S) * g), data, search="full")
+    base = _baseline(_fit(_Spec(S=float(S) * g), data, search="full"), data, cfg) if cfg.baseline_valve else \
+        _fit(_Spec(S=float(S) * g), data, search="full")
     base_step = ModelStep(_describe(base.spec, base.lin, ts, g), base.nrmse, base.sim, base.nrmse_val)
     cur = base
     steps = [base_step]
