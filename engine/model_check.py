@@ -308,7 +308,7 @@ class ModelCheckConfig:
         300000-300159: four quantized loops with one value over the
         validation part read baseline NRMSE 6e7-1e14 (RMS over a rounding-sized
         std) and two of them named integrating_process on residuals of 1e-7.
-    baseline_valve, baseline_kernels : bool, tuple of int
+    baseline_valve, baseline_blind, baseline_kernels : bool, bool, tuple of int
         The baseline's valve re-identified on the fit part (:func:`_baseline`):
         the prior band times ``band_factors`` (no prior: OP's swing times
         ``structure_blind_bands``) on these friction models (Choudhury's alone),
@@ -319,7 +319,10 @@ class ModelCheckConfig:
         but names the hidden cause on 28/27 -> 33/26 loops only, and on 6 of
         tests/engine/test_model_check*.py's cases the re-tuned band absorbs
         the hidden effect (slip jump, integrator, characteristic) or leaves a
-        band given 15 % low a finding.
+        band given 15 % low a finding. ``baseline_blind`` (off) does it only
+        where no band is given (S = 0: 33-47 of the 136-145 loops per offset):
+        12000/13000 named 28/27 -> 28/28, controls with a finding 2/25 -> 3/25
+        and 0/14 -> 0/14, baseline validation NRMSE above 1 on 35/36 -> 30/29.
     max_explained_nrmse : float
         An extension kept by the gate (not on the archive detector's evidence)
         must predict the validation part with NRMSE at most this (1.0): a
@@ -389,6 +392,7 @@ class ModelCheckConfig:
     still_pv_rel: float = 1e-9
     baseline_valve: bool = False
     max_explained_nrmse: float = 1.0
+    baseline_blind: bool = False
     baseline_kernels: tuple[int, ...] = (KERNEL_CHOUDHURY,)
 
     def __post_init__(self) -> None:
@@ -1505,8 +1509,9 @@ def check_model(loop: Loop, S: float, *, config: ModelCheckConfig | None = None,
     if ctx.archive.compressed:
         data.set_archive(ctx.archive.kind, ArchiveConfig())
 
-    base = _baseline(_fit(_Spec(S=float(S) * g), data, search="full"), data, cfg) if cfg.baseline_valve else \
-        _fit(_Spec(S=float(S) * g), data, search="full")
+    base = _fit(_Spec(S=float(S) * g), data, search="full")
+    if cfg.baseline_valve or (cfg.baseline_blind and S == 0):
+        base = _baseline(base, data, cfg)
     base_step = ModelStep(_describe(base.spec, base.lin, ts, g), base.nrmse, base.sim, base.nrmse_val)
     cur = base
     steps = [base_step]
