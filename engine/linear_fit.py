@@ -130,6 +130,34 @@ LINEAR_FIT = LinearFitConfig()
 
 
 @numba.njit(cache=True)
+def _lowpass_four(a0, a1, a2, a3, x0, x1, x2, x3, o0, o1, o2, o3):
+    """Four first-order recursions side by side (pole a_i on input x_i into o_i): four
+    independent recursions per sample keep the FPU busy where one waits on its own
+    previous output; each filter's arithmetic is that of :func:`_lowpass_one`."""
+    b0, b1, b2, b3 = 1.0 - a0, 1.0 - a1, 1.0 - a2, 1.0 - a3
+    y0, y1, y2, y3 = x0[0], x1[0], x2[0], x3[0]
+    for t in range(x0.shape[0]):
+        y0 = a0 * y0 + b0 * x0[t]
+        y1 = a1 * y1 + b1 * x1[t]
+        y2 = a2 * y2 + b2 * x2[t]
+        y3 = a3 * y3 + b3 * x3[t]
+        o0[t] = y0
+        o1[t] = y1
+        o2[t] = y2
+        o3[t] = y3
+
+
+@numba.njit(cache=True)
+def _lowpass_one(a, x, o):
+    """``o[t] = a o[t-1] + (1 - a) x[t]``, started at steady state on x[0]."""
+    b = 1.0 - a
+    y = x[0]
+    for t in range(x.shape[0]):
+        y = a * y + b * x[t]
+        o[t] = y
+
+
+@numba.njit(cache=True)
 def lowpass_bank(X, a):
     """Unit-gain first-order filters ``y[t] = a y[t-1] + (1 - a) x[t]``.
 
@@ -141,63 +169,28 @@ def lowpass_bank(X, a):
     out = np.empty((p, k, n))
     if k < 4 and p >= 4:
         # fewer candidates than four (a single valve path on a pole grid): four poles
-        # side by side instead, for the same reason (the same arithmetic per filter)
+        # side by side instead
         for i in range(k):
-            x0 = X[i]
+            x = X[i]
             ia = 0
             while ia + 4 <= p:
-                a0, a1, a2, a3 = a[ia], a[ia + 1], a[ia + 2], a[ia + 3]
-                b0, b1, b2, b3 = 1.0 - a0, 1.0 - a1, 1.0 - a2, 1.0 - a3
-                o0, o1, o2, o3 = out[ia, i], out[ia + 1, i], out[ia + 2, i], out[ia + 3, i]
-                y0 = y1 = y2 = y3 = x0[0]
-                for t in range(n):
-                    xt = x0[t]
-                    y0 = a0 * y0 + b0 * xt
-                    y1 = a1 * y1 + b1 * xt
-                    y2 = a2 * y2 + b2 * xt
-                    y3 = a3 * y3 + b3 * xt
-                    o0[t] = y0
-                    o1[t] = y1
-                    o2[t] = y2
-                    o3[t] = y3
+                _lowpass_four(a[ia], a[ia + 1], a[ia + 2], a[ia + 3], x, x, x, x,
+                              out[ia, i], out[ia + 1, i], out[ia + 2, i], out[ia + 3, i])
                 ia += 4
             while ia < p:
-                aa = a[ia]
-                b = 1.0 - aa
-                o0 = out[ia, i]
-                y = x0[0]
-                for t in range(n):
-                    y = aa * y + b * x0[t]
-                    o0[t] = y
+                _lowpass_one(a[ia], x, out[ia, i])
                 ia += 1
         return out
     for ia in range(p):
         aa = a[ia]
-        b = 1.0 - aa
-        # four candidates side by side: four independent recursions per sample keep the
-        # FPU busy where one waits on its own previous output (same arithmetic per filter)
+        # four candidates side by side on one pole
         i = 0
         while i + 4 <= k:
-            x0, x1, x2, x3 = X[i], X[i + 1], X[i + 2], X[i + 3]
-            o0, o1, o2, o3 = out[ia, i], out[ia, i + 1], out[ia, i + 2], out[ia, i + 3]
-            y0, y1, y2, y3 = x0[0], x1[0], x2[0], x3[0]
-            for t in range(n):
-                y0 = aa * y0 + b * x0[t]
-                y1 = aa * y1 + b * x1[t]
-                y2 = aa * y2 + b * x2[t]
-                y3 = aa * y3 + b * x3[t]
-                o0[t] = y0
-                o1[t] = y1
-                o2[t] = y2
-                o3[t] = y3
+            _lowpass_four(aa, aa, aa, aa, X[i], X[i + 1], X[i + 2], X[i + 3],
+                          out[ia, i], out[ia, i + 1], out[ia, i + 2], out[ia, i + 3])
             i += 4
         while i < k:
-            x0 = X[i]
-            o0 = out[ia, i]
-            y = x0[0]
-            for t in range(n):
-                y = aa * y + b * x0[t]
-                o0[t] = y
+            _lowpass_one(aa, X[i], out[ia, i])
             i += 1
     return out
 
