@@ -676,6 +676,17 @@ def valve_stuck_evidence(ss_mv: StickSlipResult, cfg: DiagnoseConfig) -> Evidenc
     return _vote("valve_stuck", "stiction", ss_mv.op_travel_total, 0.0, cfg.direct_weight, reason)
 
 
+def _silence(evidence: list[Evidence], tests: Iterable[str], vote: str, note: str,
+             *, keep_mv: bool = False) -> list[Evidence]:
+    """The ``vote`` rows of ``tests`` set to n/a with ``note`` appended to their
+    reason (the one way every silencing rule below rewrites the evidence);
+    ``keep_mv`` leaves the readings of the measured valve position (op-mv) alone."""
+    tests = frozenset(tests)
+    return [replace(x, says="n/a", reason=x.reason + note)
+            if x.test in tests and x.says == vote and not (keep_mv and "op-mv" in x.reason) else x
+            for x in evidence]
+
+
 def silence_saturated(evidence: list[Evidence], saturation_share: float, cfg: DiagnoseConfig) -> list[Evidence]:
     """The shape tests' stiction votes set to n/a where OP sits at a limit for
     ``max_saturation`` of the record or more: OP clipped at its limits is itself
@@ -686,8 +697,7 @@ def silence_saturated(evidence: list[Evidence], saturation_share: float, cfg: Di
         return evidence
     note = (f"; but OP sits at a limit for {saturation_share:.0%} of the record: the clipping "
             "makes this shape, so it does not single out the valve")
-    return [replace(x, says="n/a", reason=x.reason + note)
-            if x.test in SHAPE_TESTS and x.says == "stiction" else x for x in evidence]
+    return _silence(evidence, SHAPE_TESTS, "stiction", note)
 
 
 #: Tests whose "no_stiction" claims a sinusoidal (or at least not a half-wave
@@ -753,8 +763,7 @@ def silence_symmetric(evidence: list[Evidence], *, ctrl_phase: float = float("na
         why.append("PV's half cycles are triangles or relays" + (", and so are OP's" if op_triangle else "")
                    + ", as a sticky valve behind an integrating or lag-dominant process makes them")
     note = "; but " + " and ".join(why) + ": this reading claims a sinusoid the data refute"
-    return [replace(x, says="n/a", reason=x.reason + note)
-            if x.test in tests and x.says == "no_stiction" else x for x in evidence]
+    return _silence(evidence, tests, "no_stiction", note)
 
 
 def silence_witnessed(evidence: list[Evidence], *, nrmse_stiction: float, cfg: DiagnoseConfig) -> list[Evidence]:
@@ -789,8 +798,7 @@ def silence_witnessed(evidence: list[Evidence], *, nrmse_stiction: float, cfg: D
         return evidence
     note = (f"; but PV's half cycles are triangles or relays and a stiction valve predicts held-out PV "
             f"(validation NRMSE {nrmse_stiction:.2f}): this reading claims a sinusoid the data refute")
-    return [replace(x, says="n/a", reason=x.reason + note)
-            if x.test in SINE_CLAIMS and x.says == "no_stiction" else x for x in evidence]
+    return _silence(evidence, SINE_CLAIMS, "no_stiction", note)
 
 
 def linear_relation_evidence(d: Discrimination, cfg: DiagnoseConfig) -> Evidence:
@@ -815,9 +823,7 @@ def silence_linear(evidence: list[Evidence]) -> list[Evidence]:
         return evidence
     note = ("; but OP follows the control error as one in-phase linear relation: no hold of PV "
             "while OP travels can be read, so this does not single out the valve")
-    return [replace(x, says="n/a", reason=x.reason + note)
-            if x.test in HOLD_TESTS and x.says == "stiction" and "op-mv" not in x.reason else x
-            for x in evidence]
+    return _silence(evidence, HOLD_TESTS, "stiction", note, keep_mv=True)
 
 
 def model_witness_evidence(d: Discrimination, cfg: DiagnoseConfig) -> Evidence:
